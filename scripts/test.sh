@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# The test command of the README, and what CI runs: formatting, lints, then every test in
+# release (the simulator and the numerics are heavy). Tests that need ../shared/data say
+# "SKIPPED" when it is absent and still pass.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+command -v cargo >/dev/null || { echo "cargo not found: install Rust (rustup) first" >&2; exit 1; }
+rustup component add rustfmt clippy >/dev/null 2>&1 || true
+cargo fmt --all --check
+cargo clippy --workspace --all-targets --release --locked -- -D warnings
+cargo test --workspace --release --locked

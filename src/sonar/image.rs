@@ -1,0 +1,70 @@
+//! The polar sonar image the algorithms consume, independent of the wire layout.
+
+use super::protocol::SimplePing;
+
+/// One ping as intensities over (range row, beam).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolarImage {
+    pub n_ranges: usize,
+    pub n_beams: usize,
+    /// Metres per range row; row `r` is centred at `(r + 0.5) * range_resolution`.
+    pub range_resolution: f64,
+    /// Beam bearings in radians, port (negative) to starboard (positive).
+    pub bearings: Vec<f64>,
+    /// 8-bit intensities, range-major: `intensity[r * n_beams + b]`.
+    pub intensity: Vec<u8>,
+}
+
+impl PolarImage {
+    pub fn at(&self, row: usize, beam: usize) -> u8 {
+        self.intensity[row * self.n_beams + beam]
+    }
+
+    pub fn range_of_row(&self, row: usize) -> f64 {
+        (row as f64 + 0.5) * self.range_resolution
+    }
+
+    pub fn max_range(&self) -> f64 {
+        self.n_ranges as f64 * self.range_resolution
+    }
+
+    /// Row and beam nearest to a (range, bearing) in the sonar frame, if inside the image.
+    pub fn cell_of(&self, range: f64, bearing: f64) -> Option<(usize, usize)> {
+        if range < 0.0 || range >= self.max_range() {
+            return None;
+        }
+        let (first, last) = (*self.bearings.first()?, *self.bearings.last()?);
+        if bearing < first || bearing > last {
+            return None;
+        }
+        let beam = match self.bearings.binary_search_by(|b| b.total_cmp(&bearing)) {
+            Ok(i) => i,
+            Err(i) if i == 0 => 0,
+            Err(i) if i >= self.bearings.len() => self.bearings.len() - 1,
+            Err(i) => {
+                if bearing - self.bearings[i - 1] < self.bearings[i] - bearing {
+                    i - 1
+                } else {
+                    i
+                }
+            }
+        };
+        Some(((range / self.range_resolution) as usize, beam))
+    }
+}
+
+impl From<&SimplePing> for PolarImage {
+    /// Wider samples (16/32-bit) keep their most significant byte.
+    fn from(p: &SimplePing) -> Self {
+        let size = p.sample_size();
+        let intensity =
+            if size == 1 { p.image.clone() } else { p.image.chunks_exact(size).map(|s| s[size - 1]).collect() };
+        Self {
+            n_ranges: p.n_ranges as usize,
+            n_beams: p.n_beams as usize,
+            range_resolution: p.range_resolution,
+            bearings: p.bearings.iter().map(|&b| (b as f64 / 100.0).to_radians()).collect(),
+            intensity,
+        }
+    }
+}
