@@ -2,8 +2,14 @@
 //!
 //! Modules, one concern each: [`geometry`] (SE(2), outlines), [`sonar`] (Oculus protocol and
 //! polar images), [`autopilot`] (MAVLink as ArduSub speaks it), [`overhead`] (georeferenced
-//! overhead imagery), [`sim`] (the simulated harbour), [`record`] (the recording format) and
-//! [`eval`] (pictures and metrics).
+//! overhead imagery), [`sim`] (the simulated harbour), [`record`] (the recording format),
+//! [`eval`] (pictures) and [`raster`] (drawing on images).
 
+pub mod autopilot;
+pub mod eval;
 pub mod geometry;
+pub mod overhead;
+pub mod raster;
+pub mod record;
+pub mod sim;
 pub mod sonar;

@@ -1,1 +1,223 @@
-fn main() {}
+//! The `oislam` command line.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use oislam::eval::pictures::{ping_fan_picture, ping_polar_picture, world_picture};
+use oislam::record::{RecordReader, Stream};
+use oislam::sim::export::write_simulation;
+use oislam::sim::{BUILTIN_WORLDS, MissionConfig, resolve_trajectory, resolve_world};
+use oislam::sonar::protocol::Message;
+use oislam::sonar::{Framer, PolarImage};
+use std::path::{Path, PathBuf};
+
+#[derive(Parser)]
+#[command(name = "oislam", version, about = "Overhead-image-aided sonar SLAM for a BlueROV2")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The built-in default: simulate the `fly-through-lr` mission in `val-marina` and write
+    /// its recording, ground truth, overhead imagery and pictures.
+    Demo {
+        #[arg(long, default_value = "out/demo")]
+        out: PathBuf,
+    },
+    /// Simulate a mission and write its recording and ground truth.
+    Sim {
+        /// Built-in world name or world file.
+        #[arg(long, default_value = "val-marina")]
+        world: String,
+        /// Named trajectory (fly-through-lr, fly-through-rl, long-distance, random) or file.
+        #[arg(long, default_value = "fly-through-lr")]
+        trajectory: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Mission configuration (TOML, sections of `MissionConfig`); defaults otherwise.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Worlds: list, picture, export as a file.
+    World {
+        #[command(subcommand)]
+        command: WorldCommand,
+    },
+    /// Render one ping of a recording as PNGs (`<out>-polar.png`, `<out>-fan.png`).
+    Ping {
+        recording: PathBuf,
+        /// Index of the ping in the recording, from 0.
+        #[arg(long, default_value_t = 0)]
+        index: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Summarise a recording: metadata, records per stream, time span, damage.
+    Record { recording: PathBuf },
+}
+
+#[derive(Subcommand)]
+enum WorldCommand {
+    /// The built-in world names.
+    List,
+    /// A picture of a world: overhead view with underwater outlines (and a trajectory).
+    Show {
+        world: String,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        trajectory: Option<String>,
+        /// Metres per pixel.
+        #[arg(long, default_value_t = 0.25)]
+        resolution: f64,
+    },
+    /// Write a world as a world file.
+    Export {
+        world: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Demo { out } => simulate("val-marina", "fly-through-lr", 0, None, &out),
+        Command::Sim { world, trajectory, seed, config, out } => {
+            simulate(&world, &trajectory, seed, config.as_deref(), &out)
+        }
+        Command::World { command } => world_command(command),
+        Command::Ping { recording, index, out } => render_ping(&recording, index, &out),
+        Command::Record { recording } => record_info(&recording),
+    }
+}
+
+fn simulate(world: &str, trajectory: &str, seed: u64, config: Option<&Path>, out: &Path) -> Result<()> {
+    let world = resolve_world(world)?;
+    let mut cfg: MissionConfig = match config {
+        Some(p) => toml::from_str(&std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
+            .with_context(|| format!("{}: invalid mission configuration", p.display()))?,
+        None => MissionConfig::default(),
+    };
+    cfg.seed = seed;
+    let trajectory = resolve_trajectory(trajectory, &world, seed)?;
+    eprintln!(
+        "simulating {:?} in {:?}: {:.0} m at {:.1} m/s, seed {seed}",
+        trajectory.name,
+        world.name,
+        trajectory.length(),
+        trajectory.speed_mps
+    );
+    let bar = ProgressBar::new(1000).with_style(
+        ProgressStyle::with_template("{bar:40} {percent:>3}% {elapsed_precise} eta {eta}").expect("valid template"),
+    );
+    let summary = write_simulation(&world, &trajectory, &cfg, out, |f| bar.set_position((f * 1000.0) as u64))?;
+    bar.finish_and_clear();
+    println!(
+        "mission time {:.1} s, {:.0} m flown; {} bytes recorded",
+        summary.duration_s, summary.length_m, summary.bytes
+    );
+    for (stream, n) in &summary.records {
+        println!("  {stream:<14} {n:>8} records");
+    }
+    println!("wrote {} in {}", summary.files.join(", "), out.display());
+    Ok(())
+}
+
+fn world_command(cmd: WorldCommand) -> Result<()> {
+    match cmd {
+        WorldCommand::List => {
+            for name in BUILTIN_WORLDS {
+                let w = resolve_world(name)?;
+                println!("{name:<14} {} objects  {}", w.objects.len(), w.description);
+            }
+        }
+        WorldCommand::Show { world, out, trajectory, resolution } => {
+            if !(0.02..=5.0).contains(&resolution) {
+                bail!("--resolution {resolution} m/pixel is outside 0.02..=5");
+            }
+            let w = resolve_world(&world)?;
+            let route = trajectory.map(|t| resolve_trajectory(&t, &w, 0)).transpose()?.map(|t| t.route());
+            world_picture(&w, resolution, route.as_deref())
+                .save(&out)
+                .with_context(|| format!("writing {}", out.display()))?;
+            println!("wrote {}", out.display());
+        }
+        WorldCommand::Export { world, out } => {
+            let w = resolve_world(&world)?;
+            std::fs::write(&out, w.to_toml()).with_context(|| format!("writing {}", out.display()))?;
+            println!("wrote {}", out.display());
+        }
+    }
+    Ok(())
+}
+
+fn render_ping(recording: &Path, index: usize, out: &Path) -> Result<()> {
+    let mut framer = Framer::new();
+    let mut seen = 0;
+    for rec in RecordReader::open(recording)? {
+        let rec = rec?;
+        if rec.stream != Stream::OculusTcp {
+            continue;
+        }
+        framer.push(&rec.payload);
+        while let Ok(Some(frame)) = framer.next_frame() {
+            if let Ok(Message::SimplePing(p)) = Message::decode(&frame) {
+                if seen == index {
+                    let img = PolarImage::from(&*p);
+                    let polar = out.with_file_name(format!("{}-polar.png", file_stem(out)));
+                    let fan = out.with_file_name(format!("{}-fan.png", file_stem(out)));
+                    ping_polar_picture(&img).save(&polar)?;
+                    ping_fan_picture(&img, 800).save(&fan)?;
+                    println!("ping {} (id {}): wrote {} and {}", index, p.ping_id, polar.display(), fan.display());
+                    return Ok(());
+                }
+                seen += 1;
+            }
+        }
+    }
+    bail!("{}: has {seen} pings; no ping {index}", recording.display())
+}
+
+fn file_stem(p: &Path) -> String {
+    p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "ping".into())
+}
+
+fn record_info(recording: &Path) -> Result<()> {
+    let mut reader = RecordReader::open(recording)?;
+    println!("metadata: {}", serde_json::Value::Object(reader.metadata()?.clone()));
+    let mut counts = std::collections::BTreeMap::<String, (u64, u64)>::new();
+    let (mut first, mut last) = (None, 0);
+    let mut damage = None;
+    for rec in reader.by_ref() {
+        match rec {
+            Ok(r) => {
+                first.get_or_insert(r.t_ns);
+                last = r.t_ns;
+                let e = counts.entry(format!("{:?}", r.stream)).or_default();
+                e.0 += 1;
+                e.1 += r.payload.len() as u64;
+            }
+            Err(e) => damage = Some(e),
+        }
+    }
+    for (s, (n, b)) in &counts {
+        println!("{s:<14} {n:>8} records {b:>12} bytes");
+    }
+    if let Some(f) = first {
+        println!("time span {:.3} s", (last - f) as f64 * 1e-9);
+    }
+    if let Some(off) = reader.truncated_tail {
+        println!(
+            "the last record is cut off at byte {off} (the recording was interrupted); everything before it is intact"
+        );
+    }
+    if let Some(e) = damage {
+        bail!("{e}");
+    }
+    Ok(())
+}

@@ -258,3 +258,26 @@ mod tests {
         assert!(!Polygon::rectangle(Point2::default(), 1.0, 1.0, 0.3).is_self_intersecting());
     }
 }
+
+impl Segment {
+    /// Distance from `p` to the closest point of the segment.
+    pub fn distance(&self, p: Point2) -> f64 {
+        let e = self.b.sub(self.a);
+        let l2 = e.dot(e);
+        let t = if l2 > 0.0 { (p.sub(self.a).dot(e) / l2).clamp(0.0, 1.0) } else { 0.0 };
+        p.distance(self.a.add(e.scale(t)))
+    }
+}
+
+impl Shape {
+    /// Distance from `p` to the outline (0 inside).
+    pub fn distance(&self, p: Point2) -> f64 {
+        if self.contains(p) {
+            return 0.0;
+        }
+        match self {
+            Shape::Circle(c) => p.distance(c.center) - c.radius,
+            Shape::Polygon(poly) => poly.edges().map(|e| e.distance(p)).fold(f64::INFINITY, f64::min),
+        }
+    }
+}

@@ -1,0 +1,126 @@
+//! Encoding of samples into MAVLink 2 frames exactly as a BlueOS vehicle delivers them: the
+//! autopilot (sysid 1, compid 1) sends HEARTBEAT, SYSTEM_TIME, ATTITUDE, SCALED_IMU2 and
+//! SCALED_PRESSURE2; the Water Linked DVL extension posts VISION_POSITION_DELTA through
+//! mavlink2rest with sysid 255, compid 0, `time_usec` 0 and the DVL's own interval.
+
+use super::samples::TelemetrySample;
+use mavlink::dialects::ardupilotmega as mav;
+use mavlink::{MavHeader, MavlinkVersion};
+use std::collections::HashMap;
+
+pub const AUTOPILOT_SYSID: u8 = 1;
+pub const AUTOPILOT_COMPID: u8 = 1;
+pub const DVL_SYSID: u8 = 255;
+pub const DVL_COMPID: u8 = 0;
+/// The companion's own identity: the vehicle's system, VISUAL_INERTIAL_ODOMETRY component.
+pub const COMPANION_SYSID: u8 = 1;
+
+const G: f64 = 9.80665;
+
+/// Turns samples into MAVLink 2 frames, keeping one sequence counter per sender.
+#[derive(Debug, Default)]
+pub struct MavlinkEncoder {
+    sequence: HashMap<(u8, u8), u8>,
+}
+
+fn ms(t: f64) -> u32 {
+    (t.max(0.0) * 1e3).round() as u32
+}
+
+fn sat_i16(v: f64) -> i16 {
+    v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
+}
+
+impl MavlinkEncoder {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The sender and message ArduSub (or the DVL extension) would send for this sample.
+    pub fn message(sample: &TelemetrySample) -> ((u8, u8), mav::MavMessage) {
+        let ap = (AUTOPILOT_SYSID, AUTOPILOT_COMPID);
+        match *sample {
+            TelemetrySample::Heartbeat { .. } => (
+                ap,
+                mav::MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA {
+                    custom_mode: 19, // ArduSub MANUAL
+                    mavtype: mav::MavType::MAV_TYPE_SUBMARINE,
+                    autopilot: mav::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    base_mode: mav::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                        | mav::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+                        | mav::MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+                        | mav::MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED,
+                    system_status: mav::MavState::MAV_STATE_ACTIVE,
+                    mavlink_version: 3,
+                }),
+            ),
+            TelemetrySample::SystemTime { time_boot_s, unix_time_us } => (
+                ap,
+                mav::MavMessage::SYSTEM_TIME(mav::SYSTEM_TIME_DATA {
+                    time_unix_usec: unix_time_us,
+                    time_boot_ms: ms(time_boot_s),
+                }),
+            ),
+            TelemetrySample::Attitude(a) => (
+                ap,
+                mav::MavMessage::ATTITUDE(mav::ATTITUDE_DATA {
+                    time_boot_ms: ms(a.time_boot_s),
+                    roll: a.roll as f32,
+                    pitch: a.pitch as f32,
+                    yaw: a.yaw as f32,
+                    rollspeed: a.roll_rate as f32,
+                    pitchspeed: a.pitch_rate as f32,
+                    yawspeed: a.yaw_rate as f32,
+                }),
+            ),
+            TelemetrySample::Imu(i) => (
+                ap,
+                // milli-g and mrad/s, as ArduPilot scales SCALED_IMU*.
+                mav::MavMessage::SCALED_IMU2(mav::SCALED_IMU2_DATA {
+                    time_boot_ms: ms(i.time_boot_s),
+                    xacc: sat_i16(i.accel[0] / G * 1e3),
+                    yacc: sat_i16(i.accel[1] / G * 1e3),
+                    zacc: sat_i16(i.accel[2] / G * 1e3),
+                    xgyro: sat_i16(i.gyro[0] * 1e3),
+                    ygyro: sat_i16(i.gyro[1] * 1e3),
+                    zgyro: sat_i16(i.gyro[2] * 1e3),
+                    xmag: 0,
+                    ymag: 0,
+                    zmag: 0,
+                    temperature: 3500,
+                }),
+            ),
+            TelemetrySample::Pressure(p) => (
+                ap,
+                mav::MavMessage::SCALED_PRESSURE2(mav::SCALED_PRESSURE2_DATA {
+                    time_boot_ms: ms(p.time_boot_s),
+                    press_abs: (p.pressure_pa / 100.0) as f32,
+                    press_diff: 0.0,
+                    temperature: sat_i16(p.temperature_c * 100.0),
+                    temperature_press_diff: 0,
+                }),
+            ),
+            TelemetrySample::Dvl(d) => (
+                (DVL_SYSID, DVL_COMPID),
+                mav::MavMessage::VISION_POSITION_DELTA(mav::VISION_POSITION_DELTA_DATA {
+                    time_usec: 0,
+                    time_delta_usec: (d.dt_s * 1e6).round() as u64,
+                    angle_delta: d.angle_delta.map(|v| v as f32),
+                    position_delta: d.position_delta.map(|v| v as f32),
+                    confidence: d.confidence as f32,
+                }),
+            ),
+        }
+    }
+
+    /// The MAVLink 2 frame for a sample.
+    pub fn encode(&mut self, sample: &TelemetrySample) -> Vec<u8> {
+        let ((sys, comp), msg) = Self::message(sample);
+        let seq = self.sequence.entry((sys, comp)).or_insert(0);
+        let header = MavHeader { system_id: sys as _, component_id: comp, sequence: *seq };
+        *seq = seq.wrapping_add(1);
+        let mut out = Vec::with_capacity(64);
+        mavlink::write_versioned_msg(&mut out, MavlinkVersion::V2, header, &msg).expect("writing to a Vec");
+        out
+    }
+}

@@ -1,0 +1,8 @@
+//! The autopilot side: what ArduSub reports, as samples, and as the MAVLink messages a
+//! companion reads on a BlueOS vehicle.
+
+mod ardusub;
+mod samples;
+
+pub use ardusub::{COMPANION_SYSID, DVL_COMPID, DVL_SYSID, MavlinkEncoder};
+pub use samples::{AttitudeSample, DvlSample, ImuSample, PressureSample, TelemetrySample};

@@ -1,0 +1,3 @@
+//! Pictures for people: the world, sonar pings. (Metrics arrive with the SLAM evaluation.)
+
+pub mod pictures;

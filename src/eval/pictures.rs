@@ -1,0 +1,80 @@
+//! Pictures of worlds and pings.
+
+use crate::geometry::Point2;
+use crate::raster::{draw_dot, draw_line, draw_outline};
+use crate::sim::World;
+use crate::sim::overhead::{CameraModel, render_overhead};
+use crate::sonar::PolarImage;
+use image::{Rgb, RgbImage};
+
+/// The overhead view (dimmed) with every underwater outline present in the mission drawn on
+/// top (yellow: structure, orange: vessels; vessels absent from the mission in grey) and,
+/// optionally, a route in local metres (magenta).
+pub fn world_picture(world: &World, resolution_m: f64, route: Option<&[Point2]>) -> RgbImage {
+    let camera = CameraModel { resolution_m, ..CameraModel::default() };
+    let ov = render_overhead(world, &camera);
+    let mut img = ov.rgb;
+    for p in img.pixels_mut() {
+        *p = Rgb(p.0.map(|c| (c as f64 * 0.7) as u8));
+    }
+    let px = |v: Point2| ov.grid.ned_to_pixel(world.georef.local_to_ned(v));
+    for o in &world.objects {
+        let colour = match (o.class, o.in_mission()) {
+            (_, false) => [150, 150, 150],
+            (crate::sim::world::ObjectClass::Structure, true) => [255, 220, 0],
+            (crate::sim::world::ObjectClass::Vessel, true) => [255, 120, 0],
+        };
+        for s in &o.underwater {
+            let pts: Vec<(f64, f64)> = s.to_polygon(16).vertices.iter().map(|v| px(*v)).collect();
+            draw_outline(&mut img, &pts, colour);
+        }
+    }
+    if let Some(route) = route {
+        for w in route.windows(2) {
+            draw_line(&mut img, px(w[0]), px(w[1]), [255, 0, 255]);
+        }
+        if let Some(first) = route.first() {
+            draw_dot(&mut img, px(*first), 3, [0, 255, 0]);
+        }
+    }
+    img
+}
+
+/// The polar image as the sonar sends it: beams left to right, range upwards.
+pub fn ping_polar_picture(p: &PolarImage) -> RgbImage {
+    let mut img = RgbImage::new(p.n_beams as u32, p.n_ranges as u32);
+    for r in 0..p.n_ranges {
+        for b in 0..p.n_beams {
+            let v = p.at(r, b);
+            img.put_pixel(b as u32, (p.n_ranges - 1 - r) as u32, Rgb(copper(v)));
+        }
+    }
+    img
+}
+
+/// The fan in Cartesian sonar coordinates: forward up, starboard right, `width` pixels wide.
+pub fn ping_fan_picture(p: &PolarImage, width: u32) -> RgbImage {
+    let max_r = p.max_range();
+    let half = p.bearings.last().copied().unwrap_or(1.0).abs().max(p.bearings[0].abs());
+    let half_width = max_r * half.sin();
+    let scale = width as f64 / (2.0 * half_width);
+    let height = (max_r * scale).ceil() as u32 + 1;
+    let mut img = RgbImage::from_pixel(width, height, Rgb([0, 0, 0]));
+    for y in 0..height {
+        for x in 0..width {
+            let fwd = (height - 1 - y) as f64 / scale;
+            let stb = (x as f64 - width as f64 / 2.0) / scale;
+            let (r, b) = (fwd.hypot(stb), stb.atan2(fwd));
+            if let Some((row, beam)) = p.cell_of(r, b) {
+                img.put_pixel(x, y, Rgb(copper(p.at(row, beam))));
+            }
+        }
+    }
+    img
+}
+
+/// A copper-like colour map for 8-bit intensities.
+fn copper(v: u8) -> [u8; 3] {
+    let t = v as f64 / 255.0;
+    [(255.0 * (1.25 * t).min(1.0)) as u8, (255.0 * 0.7812 * t) as u8, (255.0 * 0.4975 * t) as u8]
+}

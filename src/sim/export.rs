@@ -1,0 +1,126 @@
+//! `oislam sim`: a mission written to a folder: the recording, the ground truth (TUM), the
+//! overhead image and mask with their world files, the world and trajectory files, and a
+//! preview picture.
+
+use super::mission::{MissionConfig, SIM_EPOCH_UNIX_NS, run_mission};
+use super::overhead::{CameraModel, render_overhead};
+use super::trajectory::Trajectory;
+use super::world::World;
+use crate::eval::pictures::world_picture;
+use crate::overhead::write_georeference_files;
+use crate::record::{GroundTruth, RecordError, RecordWriter, Stream};
+use std::collections::BTreeMap;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum ExportError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {source}")]
+    Image { path: PathBuf, source: image::ImageError },
+    #[error(transparent)]
+    Record(#[from] RecordError),
+}
+
+/// What a simulation wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SimSummary {
+    pub duration_s: f64,
+    pub length_m: f64,
+    pub records: BTreeMap<String, u64>,
+    pub bytes: u64,
+    pub files: Vec<String>,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ExportError + '_ {
+    move |source| ExportError::Io { path: path.into(), source }
+}
+
+/// One line of a TUM trajectory: `t x y z qx qy qz qw`, NED, yaw about the down axis.
+pub fn tum_line(t_s: f64, g: &GroundTruth) -> String {
+    let (s, c) = (g.yaw / 2.0).sin_cos();
+    format!("{t_s:.6} {:.6} {:.6} {:.6} 0 0 {s:.9} {c:.9}", g.north, g.east, g.depth)
+}
+
+pub fn write_simulation(
+    world: &World,
+    trajectory: &Trajectory,
+    config: &MissionConfig,
+    out: &Path,
+    progress: impl FnMut(f64),
+) -> Result<SimSummary, ExportError> {
+    std::fs::create_dir_all(out).map_err(io(out))?;
+    let mut files = Vec::new();
+    let mut file = |name: &str| {
+        files.push(name.to_string());
+        out.join(name)
+    };
+    let rec_path = file("mission.oisrec");
+    let mut meta = serde_json::Map::new();
+    meta.insert("world".into(), world.name.clone().into());
+    meta.insert("trajectory".into(), trajectory.name.clone().into());
+    meta.insert("seed".into(), config.seed.into());
+    meta.insert("georef".into(), serde_json::to_value(world.georef).expect("georef serialises"));
+    meta.insert("mission".into(), serde_json::to_value(config).expect("config serialises"));
+    let f = std::fs::File::create(&rec_path).map_err(io(&rec_path))?;
+    let name = rec_path.display().to_string();
+    let mut writer = RecordWriter::new(BufWriter::with_capacity(1 << 20, f), &name, SIM_EPOCH_UNIX_NS, meta)?;
+    let tum_path = file("ground_truth.tum");
+    let mut tum = BufWriter::new(std::fs::File::create(&tum_path).map_err(io(&tum_path))?);
+    let mut records: BTreeMap<String, u64> = BTreeMap::new();
+    let mut bytes = 0u64;
+    let mut first_t: Option<u64> = None;
+    let mut last_t = 0u64;
+    let mut error: Option<ExportError> = None;
+    let origin_ns = (config.companion_uptime_s * 1e9) as u64;
+    run_mission(
+        world,
+        trajectory,
+        config,
+        |a| {
+            if error.is_some() {
+                return;
+            }
+            first_t.get_or_insert(a.t_ns);
+            last_t = a.t_ns;
+            *records.entry(format!("{:?}", a.stream)).or_default() += 1;
+            bytes += a.bytes.len() as u64;
+            if a.stream == Stream::GroundTruth
+                && let Some(g) = GroundTruth::decode(&a.bytes)
+                && let Err(e) = writeln!(tum, "{}", tum_line((a.t_ns - origin_ns) as f64 * 1e-9, &g))
+            {
+                error = Some(ExportError::Io { path: tum_path.clone(), source: e });
+            }
+            if let Err(e) = writer.write(a.stream, a.t_ns, &a.bytes) {
+                error = Some(e.into());
+            }
+        },
+        progress,
+    );
+    if let Some(e) = error {
+        return Err(e);
+    }
+    writer.flush()?;
+    tum.flush().map_err(io(&tum_path))?;
+
+    let overhead = render_overhead(world, &CameraModel { seed: config.seed, ..CameraModel::default() });
+    for (name, img) in [("overhead.png", &overhead.rgb), ("overhead_mask.png", &overhead.mask)] {
+        let p = file(name);
+        img.save(&p).map_err(|source| ExportError::Image { path: p.clone(), source })?;
+        write_georeference_files(&p, &overhead.grid, &world.georef).map_err(io(&p))?;
+        file(&name.replace(".png", ".pgw"));
+        file(&name.replace(".png", ".prj"));
+    }
+    let world_path = file("world.toml");
+    std::fs::write(&world_path, world.to_toml()).map_err(io(&world_path))?;
+    let traj_path = file("trajectory.toml");
+    std::fs::write(&traj_path, toml::to_string(trajectory).expect("trajectory serialises")).map_err(io(&traj_path))?;
+    let preview = file("preview.png");
+    world_picture(world, 0.25, Some(&trajectory.route()))
+        .save(&preview)
+        .map_err(|source| ExportError::Image { path: preview.clone(), source })?;
+    let duration_s = first_t.map_or(0.0, |f| (last_t - f) as f64 * 1e-9);
+    Ok(SimSummary { duration_s, length_m: trajectory.length(), records, bytes, files })
+}

@@ -1,0 +1,306 @@
+//! Procedural harbours from a seed: marinas (seawalls, piers on pilings, floating finger docks,
+//! moored boats), ship piers (a wide pier on a piling grid with a ship alongside), and clutter
+//! (isolated pilings, dolphins). The same seed always gives the same world.
+//!
+//! Layout convention of generated worlds: the shore runs along local `x` at `y = 0`, the basin
+//! extends to positive `y` (away from the shore).
+
+use super::world::{Extent, ObjectClass, Seafloor, WORLD_FORMAT, WORLD_VERSION, World, WorldObject};
+use crate::geometry::{Circle, Point2, Polygon, Shape};
+use crate::overhead::Georeference;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// What kind of harbour to generate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HarbourKind {
+    Marina,
+    ShipPier,
+}
+
+struct Builder {
+    rng: ChaCha8Rng,
+    objects: Vec<WorldObject>,
+}
+
+fn rect(x0: f64, y0: f64, x1: f64, y1: f64) -> Shape {
+    Shape::Polygon(Polygon::new(vec![
+        Point2::new(x0, y0),
+        Point2::new(x1, y0),
+        Point2::new(x1, y1),
+        Point2::new(x0, y1),
+    ]))
+}
+
+fn circle(x: f64, y: f64, r: f64) -> Shape {
+    Shape::Circle(Circle { center: Point2::new(x, y), radius: r })
+}
+
+/// Waterline outline of a hull: a rectangle with a pointed bow, `length` along `heading`.
+fn hull(center: Point2, length: f64, beam: f64, heading: f64) -> Polygon {
+    let (hl, hb) = (length / 2.0, beam / 2.0);
+    let bow = 0.3 * length;
+    let pts = [(-hl, -hb), (hl - bow, -hb), (hl, 0.0), (hl - bow, hb), (-hl, hb)];
+    Polygon::new(pts.iter().map(|&(x, y)| Point2::new(x, y).rotate(heading).add(center)).collect())
+}
+
+fn scaled(p: &Polygon, s: f64) -> Polygon {
+    let n = p.vertices.len() as f64;
+    let c = p.vertices.iter().fold(Point2::default(), |a, v| a.add(*v)).scale(1.0 / n);
+    Polygon::new(p.vertices.iter().map(|v| c.add(v.sub(c).scale(s))).collect())
+}
+
+impl Builder {
+    fn new(seed: u64) -> Self {
+        Self { rng: ChaCha8Rng::seed_from_u64(seed), objects: Vec::new() }
+    }
+
+    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.rng.random::<f64>()
+    }
+
+    fn structure(
+        &mut self,
+        id: String,
+        kind: &str,
+        height: f64,
+        above: Vec<Shape>,
+        under: Vec<Shape>,
+        draft: Option<f64>,
+    ) {
+        self.objects.push(WorldObject {
+            id,
+            class: ObjectClass::Structure,
+            kind: kind.into(),
+            height_m: height,
+            draft_m: draft,
+            reflectivity: 1.0,
+            in_overhead_image: None,
+            in_mission: None,
+            above_water: above,
+            underwater: under,
+        });
+    }
+
+    /// Land behind a vertical seawall: seen overhead and reflecting sound on the same outline.
+    fn land(&mut self, id: &str, s: Shape) {
+        self.structure(id.into(), "seawall", 1.8, vec![s.clone()], vec![s], None);
+    }
+
+    fn piling(&mut self, id: String, x: f64, y: f64) {
+        let r = self.uniform(0.15, 0.3);
+        self.structure(id, "piling", 1.5, vec![circle(x, y, r + 0.05)], vec![circle(x, y, r)], None);
+    }
+
+    fn vessel(&mut self, id: String, kind: &str, center: Point2, length: f64, beam: f64, heading: f64, draft: f64) {
+        let waterline = hull(center, length, beam, heading);
+        let deck = scaled(&waterline, 1.06);
+        // Boats come and go between the day of the overhead image and the mission.
+        let in_image = self.rng.random::<f64>() < 0.85;
+        let in_mission = self.rng.random::<f64>() < 0.85;
+        let height = self.uniform(1.2, 2.5) * (length / 10.0).sqrt();
+        self.objects.push(WorldObject {
+            id,
+            class: ObjectClass::Vessel,
+            kind: kind.into(),
+            height_m: height,
+            draft_m: Some(draft),
+            reflectivity: 1.3,
+            in_overhead_image: Some(in_image),
+            in_mission: Some(in_mission),
+            above_water: vec![Shape::Polygon(deck)],
+            underwater: vec![Shape::Polygon(waterline)],
+        });
+    }
+
+    /// A pier on two rows of pilings from the shore out to `y = length`, with floating finger
+    /// docks on both sides and boats in some of the slips.
+    fn pier_with_fingers(&mut self, name: &str, x: f64, length: f64) {
+        let w = 3.0;
+        let spacing = self.uniform(3.5, 4.5);
+        let deck = rect(x - w / 2.0, 0.0, x + w / 2.0, length);
+        let mut piles = Vec::new();
+        let mut y = 1.0;
+        while y < length - 0.5 {
+            for side in [-1.0, 1.0] {
+                piles.push(circle(x + side * (w / 2.0 - 0.35), y, 0.18));
+            }
+            y += spacing;
+        }
+        self.structure(format!("{name}"), "pier", 1.2, vec![deck], piles, None);
+        let slip = self.uniform(8.5, 10.0);
+        let finger_len = self.uniform(8.0, 10.0);
+        let mut k = 0;
+        let mut yf = 8.0;
+        while yf < length - 2.0 {
+            for side in [-1.0, 1.0] {
+                let x0 = x + side * w / 2.0;
+                let x1 = x0 + side * finger_len;
+                let f = rect(x0.min(x1), yf - 0.5, x0.max(x1), yf + 0.5);
+                self.structure(format!("{name}-finger-{k}"), "finger-dock", 0.5, vec![f.clone()], vec![f], Some(0.5));
+                self.piling(format!("{name}-finger-{k}-pile"), x1, yf);
+                // A boat in the slip on the far side of this finger (towards larger y).
+                if yf + slip < length && self.rng.random::<f64>() < 0.75 {
+                    let len = self.uniform(6.5, finger_len.min(11.0));
+                    let beam = self.uniform(2.6, 3.6).min(slip - 3.5);
+                    let cx = x0 + side * (len / 2.0 + 0.6);
+                    let cy = yf + 0.5 + 0.6 + beam / 2.0;
+                    let heading = if side < 0.0 { std::f64::consts::PI } else { 0.0 };
+                    // Bow points away from the pier, as boats moor bow-out or bow-in at random.
+                    let heading = if self.rng.random::<bool>() { heading } else { heading + std::f64::consts::PI };
+                    let draft = self.uniform(0.8, 1.6);
+                    self.vessel(format!("{name}-boat-{k}"), "boat", Point2::new(cx, cy), len, beam, heading, draft);
+                }
+                k += 1;
+            }
+            yf += slip;
+        }
+    }
+
+    /// Isolated pilings and three-pile dolphins near `(x, y)`.
+    fn clutter(&mut self, name: &str, x: f64, y: f64) {
+        if self.rng.random::<f64>() < 0.5 {
+            self.piling(format!("{name}"), x, y);
+        } else {
+            for i in 0..3 {
+                let a = i as f64 * std::f64::consts::TAU / 3.0;
+                self.piling(format!("{name}-{i}"), x + 0.6 * a.cos(), y + 0.6 * a.sin());
+            }
+        }
+    }
+
+    fn finish(self, name: &str, description: String, georef: Georeference, extent: Extent, depth: f64) -> World {
+        World {
+            format: WORLD_FORMAT.into(),
+            version: WORLD_VERSION,
+            name: name.into(),
+            description,
+            georef,
+            extent,
+            seafloor: Seafloor::Flat { depth_m: depth },
+            objects: self.objects,
+        }
+    }
+}
+
+/// A marina basin of `width` x `depth` metres: seawalls on three sides, a breakwater with a
+/// mouth on the fourth, piers with finger docks from the shore, boats, clutter near the walls.
+pub fn marina(name: &str, seed: u64, georef: Georeference, width: f64, basin: f64, piers: usize) -> World {
+    let mut b = Builder::new(seed);
+    let m = 15.0;
+    b.land("shore-north", rect(-m, -m, width + m, 0.0));
+    b.land("shore-west", rect(-m, 0.0, 0.0, basin + m));
+    b.land("shore-east", rect(width, 0.0, width + m, basin + m));
+    let mouth = b.uniform(25.0, 35.0);
+    let bw = rect(mouth, basin, width, basin + 4.0);
+    let toe = rect(mouth - 1.5, basin - 2.0, width, basin + 6.0);
+    b.structure("breakwater".into(), "breakwater", 2.0, vec![bw], vec![toe], None);
+    let max_len = basin * 0.45;
+    for i in 0..piers {
+        let x = width * (i as f64 + 1.0) / (piers as f64 + 1.0) + b.uniform(-4.0, 4.0);
+        let len = b.uniform(0.65, 1.0) * max_len;
+        b.pier_with_fingers(&format!("pier-{i}"), x, len);
+    }
+    let n = 3 + (b.rng.random::<u32>() % 4) as usize;
+    for i in 0..n {
+        // Along the side walls, clear of the fairway.
+        let west = b.rng.random::<bool>();
+        let x = if west { b.uniform(2.0, 5.0) } else { width - b.uniform(2.0, 5.0) };
+        let y = b.uniform(max_len + 5.0, basin - 8.0);
+        b.clutter(&format!("clutter-{i}"), x, y);
+    }
+    let ext = Extent { min: Point2::new(-m, -m), max: Point2::new(width + m, basin + m) };
+    let desc = format!("Generated marina (seed {seed}): {piers} piers with finger docks, {width} x {basin} m basin");
+    let depth = b.uniform(6.0, 9.0);
+    b.finish(name, desc, georef, ext, depth)
+}
+
+/// A ship pier: a wide deck on a grid of pilings, a ship and a tug alongside, dolphins and a
+/// quay wall with a breakwater across the mouth.
+pub fn ship_pier(name: &str, seed: u64, georef: Georeference) -> World {
+    let mut b = Builder::new(seed);
+    let (width, basin, m) = (170.0, 120.0, 15.0);
+    b.land("quay-north", rect(-m, -m, width + m, 0.0));
+    b.land("shore-west", rect(-m, 0.0, 0.0, basin + m));
+    b.land("shore-east", rect(width, 0.0, width + m, basin + m));
+    let bw = rect(40.0, basin, width, basin + 5.0);
+    let toe = rect(38.0, basin - 2.5, width, basin + 7.0);
+    b.structure("breakwater".into(), "breakwater", 2.5, vec![bw], vec![toe], None);
+    let (px, pw, pl) = (b.uniform(70.0, 90.0), b.uniform(12.0, 16.0), b.uniform(60.0, 75.0));
+    let deck = rect(px - pw / 2.0, 0.0, px + pw / 2.0, pl);
+    let mut piles = Vec::new();
+    let mut y = 2.0;
+    while y < pl - 0.5 {
+        let mut x = px - pw / 2.0 + 0.6;
+        while x < px + pw / 2.0 - 0.4 {
+            piles.push(circle(x, y, 0.3));
+            x += 4.5;
+        }
+        y += 5.0;
+    }
+    b.structure("ship-pier".into(), "pier", 3.0, vec![deck], piles, None);
+    let (sl, sbm) = (b.uniform(45.0, 60.0), b.uniform(9.0, 13.0));
+    let ship_c = Point2::new(px + pw / 2.0 + 1.5 + sbm / 2.0, 4.0 + sl / 2.0);
+    let draft = b.uniform(3.0, 4.5);
+    b.vessel("ship".into(), "ship", ship_c, sl, sbm, std::f64::consts::FRAC_PI_2, draft);
+    let tug_c = Point2::new(px - pw / 2.0 - 1.2 - 3.0, b.uniform(15.0, 40.0));
+    let tug_len = b.uniform(18.0, 25.0);
+    b.vessel("tug".into(), "boat", tug_c, tug_len, 6.0, -std::f64::consts::FRAC_PI_2, 2.5);
+    for i in 0..4 {
+        let x = px + (i as f64 - 1.5) * 22.0;
+        let y = pl + b.uniform(12.0, 20.0);
+        b.clutter(&format!("dolphin-{i}"), x, y);
+    }
+    for i in 0..3 {
+        let (x, y) = (b.uniform(3.0, 25.0), b.uniform(10.0, basin - 10.0));
+        b.clutter(&format!("clutter-{i}"), x, y);
+    }
+    let ext = Extent { min: Point2::new(-m, -m), max: Point2::new(width + m, basin + m) };
+    let desc =
+        format!("Generated ship pier (seed {seed}): a {pw:.0} x {pl:.0} m pier on pilings with a ship alongside");
+    let depth = b.uniform(9.0, 12.0);
+    b.finish(name, desc, georef, ext, depth)
+}
+
+/// A closed basin with a central mole and structure along every wall, sized so that a
+/// 90 x 45 m rectangle (270 m) can be flown around the mole with the sonar seeing structure
+/// all the way round.
+pub fn loop_harbour(name: &str, seed: u64, georef: Georeference) -> World {
+    let mut b = Builder::new(seed);
+    let (width, basin, m) = (140.0, 100.0, 15.0);
+    b.land("shore-north", rect(-m, -m, width + m, 0.0));
+    b.land("shore-west", rect(-m, 0.0, 0.0, basin + m));
+    b.land("shore-east", rect(width, 0.0, width + m, basin));
+    b.land("shore-south", rect(-m, basin, width + m, basin + m));
+    let mole = rect(48.0, 45.0, 92.0, 56.0);
+    b.structure("mole".into(), "quay", 2.0, vec![mole.clone()], vec![mole], None);
+    // Short piers from the walls bring structure within sonar range of every leg of the loop.
+    b.pier_with_fingers("pier-north", 35.0, 14.0);
+    b.pier_with_fingers("pier-north-2", 100.0, 12.0);
+    for (i, (x, y)) in
+        [(12.0, 50.0), (128.0, 48.0), (70.0, 88.0), (40.0, 90.0), (105.0, 90.0), (70.0, 38.0)].iter().enumerate()
+    {
+        let (x, y) = (*x + b.uniform(-2.0, 2.0), *y + b.uniform(-1.0, 1.0));
+        b.clutter(&format!("clutter-{i}"), x, y);
+    }
+    for (i, x) in [30.0, 60.0, 90.0].iter().enumerate() {
+        let l = b.uniform(8.0, 12.0);
+        b.vessel(format!("moored-south-{i}"), "boat", Point2::new(*x, basin - 2.5), l, 3.2, 0.0, 1.2);
+    }
+    let ext = Extent { min: Point2::new(-m, -m), max: Point2::new(width + m, basin + m) };
+    let desc = format!("Generated loop harbour (seed {seed}): a {width} x {basin} m basin around a central mole");
+    b.finish(name, desc, georef, ext, 7.0)
+}
+
+/// A harbour of the given kind with default proportions (for training-data generation).
+pub fn generate(kind: HarbourKind, name: &str, seed: u64, georef: Georeference) -> World {
+    match kind {
+        HarbourKind::Marina => {
+            let mut r = ChaCha8Rng::seed_from_u64(seed ^ 0x9E37_79B9);
+            let width = 120.0 + 60.0 * r.random::<f64>();
+            let basin = 80.0 + 30.0 * r.random::<f64>();
+            marina(name, seed, georef, width.round(), basin.round(), 2 + (r.random::<u32>() % 3) as usize)
+        }
+        HarbourKind::ShipPier => ship_pier(name, seed, georef),
+    }
+}
