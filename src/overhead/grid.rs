@@ -107,6 +107,28 @@ mod tests {
     }
 
     #[test]
+    fn world_file_maps_pixels_to_their_utm_coordinates() {
+        let georef = Georeference { latitude_deg: 40.746, longitude_deg: -74.0255, x_axis_heading_deg: 75.0 };
+        let grid = ImageGrid::covering(Point2::new(-60.0, -80.0), Point2::new(140.0, 190.0), 0.1);
+        let dir = std::env::temp_dir().join(format!("oislam-pgw-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let png = dir.join("o.png");
+        write_georeference_files(&png, &grid, &georef).unwrap();
+        let v: Vec<f64> = std::fs::read_to_string(png.with_extension("pgw")).unwrap().lines().map(|l| l.parse().unwrap()).collect();
+        let prj = std::fs::read_to_string(png.with_extension("prj")).unwrap();
+        assert!(prj.contains("UTM zone 18N") && prj.contains("32618"), "{prj}");
+        for (c, r) in [(0.0, 0.0), (1234.0, 987.0), (2699.0, 1999.0), (17.0, 1500.0)] {
+            let (lat, lon) = georef.ned_to_geodetic(grid.pixel_center(c, r));
+            let u = utm_forward(lat, lon, 18, true);
+            let (e, n) = (v[0] * c + v[2] * r + v[4], v[1] * c + v[3] * r + v[5]);
+            assert!((e - u.easting).abs() < 0.01 && (n - u.northing).abs() < 0.01, "{c},{r}: {e} {n} vs {u:?}");
+        }
+        // Pixel size is about 0.1 m times the UTM scale factor near the central meridian + 3 deg.
+        assert!((v[0] - 0.1).abs() < 0.0002 && v[3] < 0.0 && v[1].abs() < 0.01 * 0.1 * 4.0);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn mask_colours_round_trip() {
         for k in MaskClass::ALL {
             assert_eq!(MaskClass::from_rgb(k.rgb()), k);

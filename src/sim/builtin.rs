@@ -51,7 +51,8 @@ mod tests {
             let w = builtin_world(name).unwrap();
             w.validate().unwrap_or_else(|e| panic!("{name}: {e:?}"));
             assert_eq!(w, builtin_world(name).unwrap());
-            assert!(w.objects.len() > 20, "{name} has {} objects", w.objects.len());
+            let reflectors: usize = w.objects.iter().map(|o| o.underwater.len()).sum();
+            assert!(reflectors > 20, "{name} has {reflectors} underwater outlines");
         }
     }
 }

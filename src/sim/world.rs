@@ -190,8 +190,9 @@ impl World {
         if !(e.min.is_finite() && e.max.is_finite() && e.max.x > e.min.x && e.max.y > e.min.y) {
             return err("extent", "max must be greater than min on both axes".into());
         }
-        if (e.max.x - e.min.x) * (e.max.y - e.min.y) > 4.0e6 {
-            return err("extent", "covers more than 4 km^2; split the harbour".into());
+        // 0.5 km^2 is 50 M pixels of overhead image at the default 0.1 m/pixel.
+        if (e.max.x - e.min.x) * (e.max.y - e.min.y) > 0.5e6 {
+            return err("extent", "covers more than 0.5 km^2; split the harbour".into());
         }
         let depth = match self.seafloor {
             Seafloor::Flat { depth_m } | Seafloor::Plane { depth_m, .. } => depth_m,

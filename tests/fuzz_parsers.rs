@@ -1,0 +1,90 @@
+//! Property-based fuzzing of every parser of outside input: arbitrary bytes in any chunking
+//! never panic, never loop, and valid data survives garbage around it.
+
+use oislam::record::{RecordDecoder, RecordWriter, Stream};
+use oislam::sonar::Framer;
+use oislam::sonar::protocol::{FireConfig, Layout, Message, SimpleFire, StatusMessage};
+use proptest::prelude::*;
+use std::path::Path;
+
+fn drain_framer(f: &mut Framer) -> Vec<Vec<u8>> {
+    let mut out = Vec::new();
+    // Each call consumes bytes or returns None, so this terminates.
+    for _ in 0..100_000 {
+        match f.next_frame() {
+            Ok(Some(fr)) => out.push(fr),
+            Ok(None) => break,
+            Err(_) => {}
+        }
+    }
+    out
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 512, ..ProptestConfig::default() })]
+
+    #[test]
+    fn oculus_framing_and_decoding_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..4096), split in 1usize..300) {
+        let mut f = Framer::new();
+        for chunk in bytes.chunks(split) {
+            f.push(chunk);
+            for frame in drain_framer(&mut f) {
+                let _ = Message::decode(&frame);
+            }
+        }
+        let _ = Message::decode(&bytes);
+        let _ = StatusMessage::decode(&bytes);
+        let _ = SimpleFire::decode(&bytes);
+    }
+
+    #[test]
+    fn oculus_messages_survive_surrounding_garbage(pre in proptest::collection::vec(any::<u8>(), 0..200), post in proptest::collection::vec(any::<u8>(), 0..200), range in 1.0f64..120.0) {
+        let fire = SimpleFire::new(FireConfig { range, ..FireConfig::default() }, Layout::V2, 0).encode();
+        let mut stream = pre.clone();
+        stream.extend(&fire);
+        stream.extend(&post);
+        let mut f = Framer::new();
+        f.push(&stream);
+        let frames = drain_framer(&mut f);
+        // Garbage may contain a fake header that swallows the fire; then nothing else matters.
+        let found = frames.iter().any(|fr| matches!(Message::decode(fr), Ok(Message::SimpleFire(s)) if s.config.range == range));
+        let fake_header = pre.windows(2).any(|w| w == [0x53, 0x4F]);
+        prop_assert!(found || fake_header);
+    }
+
+    #[test]
+    fn recording_decoder_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..4096), split in 1usize..300, keep_header in any::<bool>()) {
+        let mut input = Vec::new();
+        if keep_header {
+            let mut w = RecordWriter::new(&mut input, "fuzz", 0, serde_json::Map::new()).unwrap();
+            w.write(Stream::Mavlink, 1, b"abc").unwrap();
+        }
+        input.extend(&bytes);
+        let mut d = RecordDecoder::new("fuzz");
+        'outer: for chunk in input.chunks(split) {
+            d.push(chunk);
+            for _ in 0..10_000 {
+                match d.next_record() {
+                    Ok(Some(_)) => {}
+                    Ok(None) => break,
+                    Err(_) => break 'outer,
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn world_parser_never_panics(text in "\\PC{0,400}") {
+        let _ = oislam::sim::World::parse(&text, Path::new("fuzz.toml"));
+    }
+
+    #[test]
+    fn world_parser_survives_mutated_worlds(pos in 0usize..13_000, byte in any::<u8>()) {
+        let mut text = oislam::sim::builtin_world("val-loop").unwrap().to_toml().into_bytes();
+        let p = pos % text.len();
+        text[p] = byte;
+        if let Ok(t) = String::from_utf8(text) {
+            let _ = oislam::sim::World::parse(&t, Path::new("mutated.toml"));
+        }
+    }
+}
