@@ -65,7 +65,10 @@ fn main() {
     let mission_s = (last_ns - first_ns.unwrap_or(0)) as f64 * 1e-9;
 
     println!("simulator benchmark (val-marina, fly-through-lr, 512 beams, 30 m, 5 Hz sonar)");
-    println!("  sonar synthesis     median {ping_ms:7.2} ms/ping   p90 {p90:7.2} ms   real-time budget 200 ms: {:6.1}x", 200.0 / ping_ms);
+    println!(
+        "  sonar synthesis     median {ping_ms:7.2} ms/ping   p90 {p90:7.2} ms   real-time budget 200 ms: {:6.1}x",
+        200.0 / ping_ms
+    );
     println!(
         "  whole mission       {mission_s:7.1} s simulated in {wall:6.2} s: {:6.1}x real time (target >= 20x), {:.0} MB produced",
         mission_s / wall,

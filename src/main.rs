@@ -3,7 +3,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use oislam::eval::pictures::{ping_fan_picture, ping_polar_picture, world_picture};
+use oislam::eval::pictures::{ping_fan_picture, ping_polar_picture, save_png, world_picture};
 use oislam::record::{RecordReader, Stream};
 use oislam::sim::export::write_simulation;
 use oislam::sim::{BUILTIN_WORLDS, MissionConfig, resolve_trajectory, resolve_world};
@@ -55,6 +55,9 @@ enum Command {
         index: usize,
         #[arg(long)]
         out: PathBuf,
+        /// Width of the fan picture, pixels.
+        #[arg(long, default_value_t = 800)]
+        width: u32,
     },
     /// Summarise a recording: metadata, records per stream, time span, damage.
     Record { recording: PathBuf },
@@ -91,7 +94,7 @@ fn main() -> Result<()> {
             simulate(&world, &trajectory, seed, config.as_deref(), &out)
         }
         Command::World { command } => world_command(command),
-        Command::Ping { recording, index, out } => render_ping(&recording, index, &out),
+        Command::Ping { recording, index, out, width } => render_ping(&recording, index, &out, width),
         Command::Record { recording } => record_info(&recording),
     }
 }
@@ -156,7 +159,10 @@ fn world_command(cmd: WorldCommand) -> Result<()> {
     Ok(())
 }
 
-fn render_ping(recording: &Path, index: usize, out: &Path) -> Result<()> {
+fn render_ping(recording: &Path, index: usize, out: &Path, width: u32) -> Result<()> {
+    if !(64..=4096).contains(&width) {
+        bail!("--width {width} is outside 64..=4096");
+    }
     let mut framer = Framer::new();
     let mut seen = 0;
     for rec in RecordReader::open(recording)? {
@@ -171,8 +177,8 @@ fn render_ping(recording: &Path, index: usize, out: &Path) -> Result<()> {
                     let img = PolarImage::from(&*p);
                     let polar = out.with_file_name(format!("{}-polar.png", file_stem(out)));
                     let fan = out.with_file_name(format!("{}-fan.png", file_stem(out)));
-                    ping_polar_picture(&img).save(&polar)?;
-                    ping_fan_picture(&img, 800).save(&fan)?;
+                    save_png(&ping_polar_picture(&img), &polar)?;
+                    save_png(&ping_fan_picture(&img, width), &fan)?;
                     println!("ping {} (id {}): wrote {} and {}", index, p.ping_id, polar.display(), fan.display());
                     return Ok(());
                 }

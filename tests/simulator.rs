@@ -46,7 +46,9 @@ fn same_inputs_give_identical_bytes_and_another_seed_different_noise() {
     let differing = a.iter().zip(&c).filter(|(x, y)| x.bytes != y.bytes).count();
     assert!(differing > a.len() / 3, "only {differing} of {} arrivals differ", a.len());
     // Ground truth does not depend on the noise seed.
-    let truth = |v: &[Arrival]| v.iter().filter(|x| x.stream == Stream::GroundTruth).map(|x| x.bytes.clone()).collect::<Vec<_>>();
+    let truth = |v: &[Arrival]| {
+        v.iter().filter(|x| x.stream == Stream::GroundTruth).map(|x| x.bytes.clone()).collect::<Vec<_>>()
+    };
     assert_eq!(truth(&a), truth(&c));
     // Arrivals are in time order.
     assert!(a.windows(2).all(|w| w[0].t_ns <= w[1].t_ns));
@@ -144,7 +146,9 @@ fn sensor_noise_matches_the_configured_sigmas() {
         }
     }
     assert!(dvl_vx.len() > 9_000);
-    for (name, v, want) in [("dvl vx", &dvl_vx, 0.1), ("dvl vy", &dvl_vy, 0.1), ("heading (deg)", &yaw, 1.0), ("depth", &depth, 0.01)] {
+    for (name, v, want) in
+        [("dvl vx", &dvl_vx, 0.1), ("dvl vy", &dvl_vy, 0.1), ("heading (deg)", &yaw, 1.0), ("depth", &depth, 0.01)]
+    {
         let (m, s) = sigma(v);
         assert!((s / want - 1.0).abs() < 0.05, "{name}: sigma {s} vs {want}");
         assert!(m.abs() < 4.0 * want / (v.len() as f64).sqrt(), "{name}: mean {m}");
@@ -154,7 +158,8 @@ fn sensor_noise_matches_the_configured_sigmas() {
 #[test]
 fn dvl_drops_out_in_bursts_and_when_the_bottom_is_lost() {
     let samples = sensor_samples(SensorModel { dvl_dropout_probability: 0.01, ..SensorModel::default() }, 600.0);
-    let dvl: Vec<_> = samples.iter().filter_map(|s| if let TelemetrySample::Dvl(d) = s { Some(*d) } else { None }).collect();
+    let dvl: Vec<_> =
+        samples.iter().filter_map(|s| if let TelemetrySample::Dvl(d) = s { Some(*d) } else { None }).collect();
     assert!(dvl.len() < 2_950 && dvl.len() > 2_000, "{}", dvl.len());
     assert!(dvl.iter().any(|d| d.dt_s > 0.9), "a gap shows in the next report's interval");
     let out_of_range = SensorModel { dvl_max_altitude_m: 5.0, ..SensorModel::default() };
@@ -187,8 +192,9 @@ fn recordings_read_back_survive_a_cut_and_report_damage_with_offsets() {
     let cut = dir.join("cut.oisrec");
     std::fs::write(&cut, &bytes[..bytes.len() - 7]).unwrap();
     let mut r = RecordReader::open(&cut).unwrap();
-    let n = r.by_ref().map(|x| x.unwrap()).count();
-    assert_eq!(n, arrivals.len() - 1);
+    let read: Vec<_> = r.by_ref().collect();
+    assert!(read.iter().all(|x| x.is_ok()));
+    assert_eq!(read.len(), arrivals.len() - 1);
     assert_eq!(r.truncated_tail, Some(back.last().unwrap().offset));
 
     // A flipped byte in the middle: an error naming the file and the record's offset.
@@ -230,6 +236,11 @@ fn shipped_world_files_are_the_built_in_worlds() {
     for name in oislam::sim::BUILTIN_WORLDS {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("worlds").join(format!("{name}.toml"));
         let file = oislam::sim::World::load(&path).unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(file, builtin_world(name).unwrap(), "{name}: regenerate with `oislam world export {name} --out {}`", path.display());
+        assert_eq!(
+            file,
+            builtin_world(name).unwrap(),
+            "{name}: regenerate with `oislam world export {name} --out {}`",
+            path.display()
+        );
     }
 }

@@ -5,13 +5,15 @@ use crate::raster::{draw_dot, draw_line, draw_outline};
 use crate::sim::World;
 use crate::sim::overhead::{CameraModel, render_overhead};
 use crate::sonar::PolarImage;
-use image::{Rgb, RgbImage};
+use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+use image::{ImageEncoder, Rgb, RgbImage};
+use std::path::Path;
 
 /// The overhead view (dimmed) with every underwater outline present in the mission drawn on
 /// top (yellow: structure, orange: vessels; vessels absent from the mission in grey) and,
 /// optionally, a route in local metres (magenta).
 pub fn world_picture(world: &World, resolution_m: f64, route: Option<&[Point2]>) -> RgbImage {
-    let camera = CameraModel { resolution_m, ..CameraModel::default() };
+    let camera = CameraModel { resolution_m, texture: false, ..CameraModel::default() };
     let ov = render_overhead(world, &camera);
     let mut img = ov.rgb;
     for p in img.pixels_mut() {
@@ -71,6 +73,17 @@ pub fn ping_fan_picture(p: &PolarImage, width: u32) -> RgbImage {
         }
     }
     img
+}
+
+/// Writes a picture as a PNG, compressed as tightly as the encoder can.
+pub fn save_png(img: &RgbImage, path: &Path) -> image::ImageResult<()> {
+    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    PngEncoder::new_with_quality(file, CompressionType::Best, FilterType::Adaptive).write_image(
+        img.as_raw(),
+        img.width(),
+        img.height(),
+        image::ExtendedColorType::Rgb8,
+    )
 }
 
 /// A copper-like colour map for 8-bit intensities.

@@ -42,7 +42,7 @@ impl Polygon {
     pub fn rectangle(center: Point2, length: f64, width: f64, angle: f64) -> Self {
         let (hl, hw) = (length / 2.0, width / 2.0);
         let corners = [(-hl, -hw), (hl, -hw), (hl, hw), (-hl, hw)];
-        Self::new(corners.iter().map(|&(x, y)| Point2::new(x, y).rotate(angle).add(center)).collect())
+        Self::new(corners.iter().map(|&(x, y)| Point2::new(x, y).rotate(angle) + center).collect())
     }
 
     /// Signed area (positive for counter-clockwise vertices in x-y axes).
@@ -90,13 +90,13 @@ impl Polygon {
 impl Segment {
     /// Proper crossing test (touching at end points does not count).
     pub fn crosses(&self, o: &Segment) -> bool {
-        let d1 = self.b.sub(self.a);
-        let d2 = o.b.sub(o.a);
+        let d1 = self.b - self.a;
+        let d2 = o.b - o.a;
         let denom = d1.cross(d2);
         if denom.abs() < 1e-12 {
             return false;
         }
-        let w = o.a.sub(self.a);
+        let w = o.a - self.a;
         let t = w.cross(d2) / denom;
         let u = w.cross(d1) / denom;
         t > 1e-9 && t < 1.0 - 1e-9 && u > 1e-9 && u < 1.0 - 1e-9
@@ -105,12 +105,12 @@ impl Segment {
     /// Ray `origin + t * dir` (|dir| = 1) against this segment: `t` of the hit and the segment's
     /// unit normal facing the ray.
     pub fn intersect_ray(&self, origin: Point2, dir: Point2) -> Option<(f64, Point2)> {
-        let e = self.b.sub(self.a);
+        let e = self.b - self.a;
         let denom = dir.cross(e);
         if denom.abs() < 1e-12 {
             return None;
         }
-        let w = self.a.sub(origin);
+        let w = self.a - origin;
         let t = w.cross(e) / denom;
         let u = w.cross(dir) / denom;
         if t <= 0.0 || !(0.0..=1.0).contains(&u) {
@@ -189,7 +189,7 @@ impl Shape {
     pub fn intersect_ray(&self, origin: Point2, dir: Point2) -> Option<RayCrossing> {
         match self {
             Shape::Circle(c) => {
-                let oc = origin.sub(c.center);
+                let oc = origin - c.center;
                 let b = oc.dot(dir);
                 let disc = b * b - (oc.dot(oc) - c.radius * c.radius);
                 if disc < 0.0 {
@@ -200,8 +200,8 @@ impl Shape {
                 if t_in <= 0.0 {
                     return None;
                 }
-                let hit = origin.add(dir.scale(t_in));
-                Some(RayCrossing { t_in, t_out, normal: hit.sub(c.center).scale(1.0 / c.radius) })
+                let hit = origin + dir.scale(t_in);
+                Some(RayCrossing { t_in, t_out, normal: (hit - c.center).scale(1.0 / c.radius) })
             }
             Shape::Polygon(p) => {
                 let mut first: Option<(f64, Point2)> = None;
@@ -220,6 +220,29 @@ impl Shape {
                 }
                 Some(RayCrossing { t_in, t_out: last.max(t_in), normal })
             }
+        }
+    }
+}
+
+impl Segment {
+    /// Distance from `p` to the closest point of the segment.
+    pub fn distance(&self, p: Point2) -> f64 {
+        let e = self.b - self.a;
+        let l2 = e.dot(e);
+        let t = if l2 > 0.0 { ((p - self.a).dot(e) / l2).clamp(0.0, 1.0) } else { 0.0 };
+        p.distance(self.a + e.scale(t))
+    }
+}
+
+impl Shape {
+    /// Distance from `p` to the outline (0 inside).
+    pub fn distance(&self, p: Point2) -> f64 {
+        if self.contains(p) {
+            return 0.0;
+        }
+        match self {
+            Shape::Circle(c) => p.distance(c.center) - c.radius,
+            Shape::Polygon(poly) => poly.edges().map(|e| e.distance(p)).fold(f64::INFINITY, f64::min),
         }
     }
 }
@@ -256,28 +279,5 @@ mod tests {
         ]);
         assert!(p.is_self_intersecting());
         assert!(!Polygon::rectangle(Point2::default(), 1.0, 1.0, 0.3).is_self_intersecting());
-    }
-}
-
-impl Segment {
-    /// Distance from `p` to the closest point of the segment.
-    pub fn distance(&self, p: Point2) -> f64 {
-        let e = self.b.sub(self.a);
-        let l2 = e.dot(e);
-        let t = if l2 > 0.0 { (p.sub(self.a).dot(e) / l2).clamp(0.0, 1.0) } else { 0.0 };
-        p.distance(self.a.add(e.scale(t)))
-    }
-}
-
-impl Shape {
-    /// Distance from `p` to the outline (0 inside).
-    pub fn distance(&self, p: Point2) -> f64 {
-        if self.contains(p) {
-            return 0.0;
-        }
-        match self {
-            Shape::Circle(c) => p.distance(c.center) - c.radius,
-            Shape::Polygon(poly) => poly.edges().map(|e| e.distance(p)).fold(f64::INFINITY, f64::min),
-        }
     }
 }

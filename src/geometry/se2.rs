@@ -29,15 +29,23 @@ impl From<Point2> for [f64; 2] {
     }
 }
 
+impl std::ops::Add for Point2 {
+    type Output = Point2;
+    fn add(self, o: Point2) -> Point2 {
+        Point2::new(self.x + o.x, self.y + o.y)
+    }
+}
+
+impl std::ops::Sub for Point2 {
+    type Output = Point2;
+    fn sub(self, o: Point2) -> Point2 {
+        Point2::new(self.x - o.x, self.y - o.y)
+    }
+}
+
 impl Point2 {
     pub const fn new(x: f64, y: f64) -> Self {
         Self { x, y }
-    }
-    pub fn add(self, o: Point2) -> Point2 {
-        Point2::new(self.x + o.x, self.y + o.y)
-    }
-    pub fn sub(self, o: Point2) -> Point2 {
-        Point2::new(self.x - o.x, self.y - o.y)
     }
     pub fn scale(self, s: f64) -> Point2 {
         Point2::new(self.x * s, self.y * s)
@@ -53,7 +61,7 @@ impl Point2 {
         self.x.hypot(self.y)
     }
     pub fn distance(self, o: Point2) -> f64 {
-        self.sub(o).norm()
+        (self - o).norm()
     }
     pub fn is_finite(self) -> bool {
         self.x.is_finite() && self.y.is_finite()
@@ -97,10 +105,10 @@ impl Pose2 {
         self.inverse().compose(other)
     }
     pub fn transform_point(&self, p: Point2) -> Point2 {
-        p.rotate(self.yaw).add(self.translation())
+        p.rotate(self.yaw) + self.translation()
     }
     pub fn inverse_transform_point(&self, p: Point2) -> Point2 {
-        p.sub(self.translation()).rotate(-self.yaw)
+        (p - self.translation()).rotate(-self.yaw)
     }
     pub fn is_finite(&self) -> bool {
         self.x.is_finite() && self.y.is_finite() && self.yaw.is_finite()

@@ -114,7 +114,8 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let png = dir.join("o.png");
         write_georeference_files(&png, &grid, &georef).unwrap();
-        let v: Vec<f64> = std::fs::read_to_string(png.with_extension("pgw")).unwrap().lines().map(|l| l.parse().unwrap()).collect();
+        let v: Vec<f64> =
+            std::fs::read_to_string(png.with_extension("pgw")).unwrap().lines().map(|l| l.parse().unwrap()).collect();
         let prj = std::fs::read_to_string(png.with_extension("prj")).unwrap();
         assert!(prj.contains("UTM zone 18N") && prj.contains("32618"), "{prj}");
         for (c, r) in [(0.0, 0.0), (1234.0, 987.0), (2699.0, 1999.0), (17.0, 1500.0)] {

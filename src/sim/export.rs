@@ -6,7 +6,7 @@ use super::mission::{MissionConfig, SIM_EPOCH_UNIX_NS, run_mission};
 use super::overhead::{CameraModel, render_overhead};
 use super::trajectory::Trajectory;
 use super::world::World;
-use crate::eval::pictures::world_picture;
+use crate::eval::pictures::{save_png, world_picture};
 use crate::overhead::write_georeference_files;
 use crate::record::{GroundTruth, RecordError, RecordWriter, Stream};
 use std::collections::BTreeMap;
@@ -118,8 +118,7 @@ pub fn write_simulation(
     let traj_path = file("trajectory.toml");
     std::fs::write(&traj_path, toml::to_string(trajectory).expect("trajectory serialises")).map_err(io(&traj_path))?;
     let preview = file("preview.png");
-    world_picture(world, 0.25, Some(&trajectory.route()))
-        .save(&preview)
+    save_png(&world_picture(world, 0.25, Some(&trajectory.route())), &preview)
         .map_err(|source| ExportError::Image { path: preview.clone(), source })?;
     let duration_s = first_t.map_or(0.0, |f| (last_t - f) as f64 * 1e-9);
     Ok(SimSummary { duration_s, length_m: trajectory.length(), records, bytes, files })

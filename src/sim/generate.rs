@@ -6,7 +6,7 @@
 //! extends to positive `y` (away from the shore).
 
 use super::world::{Extent, ObjectClass, Seafloor, WORLD_FORMAT, WORLD_VERSION, World, WorldObject};
-use crate::geometry::{Circle, Point2, Polygon, Shape};
+use crate::geometry::{Circle, Point2, Polygon, Pose2, Shape};
 use crate::overhead::Georeference;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -41,13 +41,13 @@ fn hull(center: Point2, length: f64, beam: f64, heading: f64) -> Polygon {
     let (hl, hb) = (length / 2.0, beam / 2.0);
     let bow = 0.3 * length;
     let pts = [(-hl, -hb), (hl - bow, -hb), (hl, 0.0), (hl - bow, hb), (-hl, hb)];
-    Polygon::new(pts.iter().map(|&(x, y)| Point2::new(x, y).rotate(heading).add(center)).collect())
+    Polygon::new(pts.iter().map(|&(x, y)| Point2::new(x, y).rotate(heading) + center).collect())
 }
 
 fn scaled(p: &Polygon, s: f64) -> Polygon {
     let n = p.vertices.len() as f64;
-    let c = p.vertices.iter().fold(Point2::default(), |a, v| a.add(*v)).scale(1.0 / n);
-    Polygon::new(p.vertices.iter().map(|v| c.add(v.sub(c).scale(s))).collect())
+    let c = p.vertices.iter().fold(Point2::default(), |a, v| a + *v).scale(1.0 / n);
+    Polygon::new(p.vertices.iter().map(|v| c + (*v - c).scale(s)).collect())
 }
 
 impl Builder {
@@ -92,8 +92,9 @@ impl Builder {
         self.structure(id, "piling", 1.5, vec![circle(x, y, r + 0.05)], vec![circle(x, y, r)], None);
     }
 
-    fn vessel(&mut self, id: String, kind: &str, center: Point2, length: f64, beam: f64, heading: f64, draft: f64) {
-        let waterline = hull(center, length, beam, heading);
+    /// A hull of `length` x `beam` at `at` (centre and heading), drawing `draft` metres.
+    fn vessel(&mut self, id: String, kind: &str, at: Pose2, length: f64, beam: f64, draft: f64) {
+        let waterline = hull(at.translation(), length, beam, at.yaw);
         let deck = scaled(&waterline, 1.06);
         // Boats come and go between the day of the overhead image and the mission.
         let in_image = self.rng.random::<f64>() < 0.85;
@@ -127,7 +128,7 @@ impl Builder {
             }
             y += spacing;
         }
-        self.structure(format!("{name}"), "pier", 1.2, vec![deck], piles, None);
+        self.structure(name.to_string(), "pier", 1.2, vec![deck], piles, None);
         let slip = self.uniform(8.5, 10.0);
         let finger_len = self.uniform(8.0, 10.0);
         let mut k = 0;
@@ -149,7 +150,7 @@ impl Builder {
                     // Bow points away from the pier, as boats moor bow-out or bow-in at random.
                     let heading = if self.rng.random::<bool>() { heading } else { heading + std::f64::consts::PI };
                     let draft = self.uniform(0.8, 1.6);
-                    self.vessel(format!("{name}-boat-{k}"), "boat", Point2::new(cx, cy), len, beam, heading, draft);
+                    self.vessel(format!("{name}-boat-{k}"), "boat", Pose2::new(cx, cy, heading), len, beam, draft);
                 }
                 k += 1;
             }
@@ -160,7 +161,7 @@ impl Builder {
     /// Isolated pilings and three-pile dolphins near `(x, y)`.
     fn clutter(&mut self, name: &str, x: f64, y: f64) {
         if self.rng.random::<f64>() < 0.5 {
-            self.piling(format!("{name}"), x, y);
+            self.piling(name.to_string(), x, y);
         } else {
             for i in 0..3 {
                 let a = i as f64 * std::f64::consts::TAU / 3.0;
@@ -242,10 +243,10 @@ pub fn ship_pier(name: &str, seed: u64, georef: Georeference) -> World {
     let (sl, sbm) = (b.uniform(45.0, 60.0), b.uniform(9.0, 13.0));
     let ship_c = Point2::new(px + pw / 2.0 + 1.5 + sbm / 2.0, 4.0 + sl / 2.0);
     let draft = b.uniform(3.0, 4.5);
-    b.vessel("ship".into(), "ship", ship_c, sl, sbm, std::f64::consts::FRAC_PI_2, draft);
+    b.vessel("ship".into(), "ship", Pose2::new(ship_c.x, ship_c.y, std::f64::consts::FRAC_PI_2), sl, sbm, draft);
     let tug_c = Point2::new(px - pw / 2.0 - 1.2 - 3.0, b.uniform(15.0, 40.0));
     let tug_len = b.uniform(18.0, 25.0);
-    b.vessel("tug".into(), "boat", tug_c, tug_len, 6.0, -std::f64::consts::FRAC_PI_2, 2.5);
+    b.vessel("tug".into(), "boat", Pose2::new(tug_c.x, tug_c.y, -std::f64::consts::FRAC_PI_2), tug_len, 6.0, 2.5);
     for i in 0..4 {
         let x = px + (i as f64 - 1.5) * 22.0;
         let y = pl + b.uniform(12.0, 20.0);
@@ -285,7 +286,7 @@ pub fn loop_harbour(name: &str, seed: u64, georef: Georeference) -> World {
     }
     for (i, x) in [30.0, 60.0, 90.0].iter().enumerate() {
         let l = b.uniform(8.0, 12.0);
-        b.vessel(format!("moored-south-{i}"), "boat", Point2::new(*x, basin - 2.5), l, 3.2, 0.0, 1.2);
+        b.vessel(format!("moored-south-{i}"), "boat", Pose2::new(*x, basin - 2.5, 0.0), l, 3.2, 1.2);
     }
     let ext = Extent { min: Point2::new(-m, -m), max: Point2::new(width + m, basin + m) };
     let desc = format!("Generated loop harbour (seed {seed}): a {width} x {basin} m basin around a central mole");

@@ -95,6 +95,9 @@ pub struct TruthSample {
     pub truth: GroundTruth,
 }
 
+/// Arrivals not yet due, earliest first: (arrival ns, sequence, stream, bytes).
+type Pending = BinaryHeap<Reverse<(u64, u64, u8, Vec<u8>)>>;
+
 /// Runs a mission to completion, calling `sink` with every arrival in time order and
 /// `progress` with the fraction of the route flown.
 pub fn run_mission(
@@ -120,9 +123,9 @@ pub fn run_mission(
     let mut encoder = MavlinkEncoder::new();
     let mono = |t: f64| ((config.companion_uptime_s + t).max(0.0) * 1e9).round() as u64;
     // Arrivals wait here until the simulation clock passes them, so the output is in order.
-    let mut queue: BinaryHeap<Reverse<(u64, u64, u8, Vec<u8>)>> = BinaryHeap::new();
+    let mut queue: Pending = BinaryHeap::new();
     let mut seq = 0u64;
-    let mut push = |queue: &mut BinaryHeap<_>, t_ns: u64, s: Stream, b: Vec<u8>| {
+    let mut push = |queue: &mut Pending, t_ns: u64, s: Stream, b: Vec<u8>| {
         queue.push(Reverse((t_ns, seq, s as u8, b)));
         seq += 1;
     };

@@ -18,11 +18,20 @@ pub struct CameraModel {
     pub sun_elevation_deg: f64,
     /// Seed of the texture.
     pub seed: u64,
+    /// Water ripples, grain and surface noise (off for diagrams, which then compress well).
+    pub texture: bool,
 }
 
 impl Default for CameraModel {
     fn default() -> Self {
-        Self { altitude_m: 60.0, resolution_m: 0.1, sun_azimuth_deg: 150.0, sun_elevation_deg: 50.0, seed: 0 }
+        Self {
+            altitude_m: 60.0,
+            resolution_m: 0.1,
+            sun_azimuth_deg: 150.0,
+            sun_elevation_deg: 50.0,
+            seed: 0,
+            texture: true,
+        }
     }
 }
 
@@ -74,9 +83,12 @@ pub fn render_overhead(world: &World, camera: &CameraModel) -> OverheadImage {
     let mut mask = RgbImage::from_pixel(w, h, Rgb(MaskClass::Water.rgb()));
     // Water: a deep green-blue with ripples and grain.
     for (x, y, p) in rgb.enumerate_pixels_mut() {
-        let ripple = ((x as f64 * 0.21 + y as f64 * 0.07).sin() + (x as f64 * 0.05 - y as f64 * 0.17).sin()) * 4.0;
-        let grain = (hash_noise(x, y, camera.seed) - 0.5) * 10.0;
-        let v = ripple + grain;
+        let v = if camera.texture {
+            let ripple = ((x as f64 * 0.21 + y as f64 * 0.07).sin() + (x as f64 * 0.05 - y as f64 * 0.17).sin()) * 4.0;
+            ripple + (hash_noise(x, y, camera.seed) - 0.5) * 10.0
+        } else {
+            0.0
+        };
         *p = Rgb([
             (28.0 + v).clamp(0.0, 255.0) as u8,
             (68.0 + v).clamp(0.0, 255.0) as u8,
@@ -97,7 +109,7 @@ pub fn render_overhead(world: &World, camera: &CameraModel) -> OverheadImage {
                     .iter()
                     .map(|v| {
                         let ned = world.georef.local_to_ned(*v);
-                        let ned = nadir.add(ned.sub(nadir).scale(k)).add(shift);
+                        let ned = (nadir + (ned - nadir).scale(k)) + shift;
                         grid.ned_to_pixel(ned)
                     })
                     .collect()
@@ -121,7 +133,7 @@ pub fn render_overhead(world: &World, camera: &CameraModel) -> OverheadImage {
         let class = if o.class == ObjectClass::Vessel { MaskClass::Vessel } else { MaskClass::Structure };
         for poly in to_pixels(o, Point2::default(), o.height_m) {
             fill_polygon(&poly, w, h, |x, y| {
-                let n = (hash_noise(x, y, camera.seed ^ 0x55) - 0.5) * 18.0;
+                let n = if camera.texture { (hash_noise(x, y, camera.seed ^ 0x55) - 0.5) * 18.0 } else { 0.0 };
                 rgb.put_pixel(x, y, Rgb(base.map(|c| (c + n).clamp(0.0, 255.0) as u8)));
                 mask.put_pixel(x, y, Rgb(class.rgb()));
             });

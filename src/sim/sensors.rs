@@ -190,7 +190,7 @@ impl Sensors {
             dt_s: dt,
             position_delta: [vx * dt, vy * dt, vz * dt],
             angle_delta: [0.0, 0.0, s.yaw_rate * dt],
-            confidence: 100.0 * (1.0 - (fom as f64).min(0.4) / 0.4),
+            confidence: 100.0 * (1.0 - fom.min(0.4) / 0.4),
         }))
     }
 }

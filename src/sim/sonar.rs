@@ -160,7 +160,7 @@ impl AcousticScene {
             let bs = base + 10.0 * o.reflectivity.max(1e-3).log10();
             for s in &o.underwater {
                 let (lo, hi) = s.bounds();
-                let centre = lo.add(hi).scale(0.5);
+                let centre = (lo + hi).scale(0.5);
                 solids.push(Solid {
                     shape: s.clone(),
                     centre,
@@ -273,7 +273,7 @@ impl SonarSynthesizer {
             let (b_lo, b_hi) = if d <= s.radius {
                 (bearings[0], bearings[n_beams - 1])
             } else {
-                let centre = s.centre.sub(origin);
+                let centre = s.centre - origin;
                 let az = crate::geometry::wrap_angle(centre.y.atan2(centre.x) - geometry.pose.yaw);
                 let half = (s.radius / d).asin() + 1e-3;
                 (az - half, az + half)
@@ -283,7 +283,7 @@ impl SonarSynthesizer {
             for (beam, &bearing) in bearings.iter().enumerate().take(last).skip(first) {
                 let dir = Point2::new(1.0, 0.0).rotate(geometry.pose.yaw + bearing);
                 if let Some(x) = s.shape.intersect_ray(origin, dir) {
-                    let hit = origin.add(dir.scale(x.t_in));
+                    let hit = origin + dir.scale(x.t_in);
                     let floor = scene.seafloor.depth_at(hit);
                     crossings[beam].push(Crossing {
                         t_in: x.t_in,
@@ -399,7 +399,7 @@ impl SonarSynthesizer {
                 } else {
                     // One refinement of where this range meets a sloping floor.
                     let guess = floor_rows[row].map_or(0.0, |(rho, _)| rho);
-                    let d = scene.seafloor.depth_at(origin.add(dir.scale(guess)));
+                    let d = scene.seafloor.depth_at(origin + dir.scale(guess));
                     (floor_echo(row, d - zs), d)
                 };
                 let Some((rho, e)) = echo else { continue };

@@ -194,7 +194,7 @@ pub fn random_trajectory(world: &World, seed: u64, length: f64) -> Result<Trajec
     let leg_clear = |a: Point2, b: Point2| {
         let n = (a.distance(b) / 0.5).ceil() as usize;
         (0..=n).all(|i| {
-            let p = a.add(b.sub(a).scale(i as f64 / n.max(1) as f64));
+            let p = a + (b - a).scale(i as f64 / n.max(1) as f64);
             e.contains(p) && world.clearance(p) >= clearance
         })
     };
@@ -231,7 +231,7 @@ mod tests {
             .windows(2)
             .flat_map(|w| {
                 let n = (w[0].distance(w[1]) / 0.5).ceil() as usize;
-                (0..=n).map(move |i| w[0].add(w[1].sub(w[0]).scale(i as f64 / n as f64)))
+                (0..=n).map(move |i| w[0] + (w[1] - w[0]).scale(i as f64 / n as f64))
             })
             .map(|p| world.clearance(p))
             .fold(f64::INFINITY, f64::min)

@@ -53,7 +53,7 @@ pub struct Vehicle {
 impl Vehicle {
     pub fn new(trajectory: &Trajectory, limits: VehicleLimits) -> Self {
         let route = trajectory.route();
-        let d = route[1].sub(route[0]);
+        let d = route[1] - route[0];
         let pose = Pose2::new(route[0].x, route[0].y, d.y.atan2(d.x));
         Self {
             route,
@@ -74,9 +74,9 @@ impl Vehicle {
         let s = &mut self.state;
         let p = s.pose.translation();
         let (a, b) = (self.route[self.target - 1], self.route[self.target]);
-        let seg = b.sub(a);
+        let seg = b - a;
         let len = seg.norm().max(1e-9);
-        let along = p.sub(a).dot(seg) / len;
+        let along = (p - a).dot(seg) / len;
         let last = self.target + 1 == self.route.len();
         if p.distance(b) < self.limits.acceptance_m || (!last && along > len) {
             if last {
@@ -85,7 +85,7 @@ impl Vehicle {
                 self.target += 1;
             }
         }
-        let cross = seg.cross(p.sub(a)) / len;
+        let cross = seg.cross(p - a) / len;
         let course = seg.y.atan2(seg.x) + (-cross / self.limits.lookahead_m).atan();
         let err = wrap_angle(course - s.pose.yaw);
         let r_cmd = (0.8 * err).clamp(-self.limits.max_yaw_rate, self.limits.max_yaw_rate);

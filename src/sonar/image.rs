@@ -39,7 +39,7 @@ impl PolarImage {
         }
         let beam = match self.bearings.binary_search_by(|b| b.total_cmp(&bearing)) {
             Ok(i) => i,
-            Err(i) if i == 0 => 0,
+            Err(0) => 0,
             Err(i) if i >= self.bearings.len() => self.bearings.len() - 1,
             Err(i) => {
                 if bearing - self.bearings[i - 1] < self.bearings[i] - bearing {
