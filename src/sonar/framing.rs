@@ -2,7 +2,7 @@
 //! 0x4F53, then `payloadSize` bytes. Resynchronises on the magic after garbage, bounds the
 //! payload size, and never treats "need more bytes" as an error.
 
-use super::protocol::{HEADER_LEN, MAX_PAYLOAD, MessageHeader, OCULUS_ID};
+use super::protocol::{FIRE_V1_LEN, HEADER_LEN, MAX_PAYLOAD, MessageHeader, OCULUS_ID, msg_id};
 use thiserror::Error;
 
 #[derive(Debug, Error, Clone, PartialEq, Eq)]
@@ -75,7 +75,13 @@ impl Framer {
             self.consume(2);
             return Err(FramingError::Oversized { offset, size: header.payload_size });
         }
-        let len = header.message_len();
+        // Fires with payloadSize 0 (the Blueprint viewer never sets it; TW sends the first 53
+        // bytes of a v2 struct) are 53-byte v1 fires.
+        let len = if header.msg_id == msg_id::SIMPLE_FIRE && header.payload_size == 0 {
+            FIRE_V1_LEN
+        } else {
+            header.message_len()
+        };
         if self.buf.len() < len {
             return Ok(None);
         }
@@ -88,7 +94,7 @@ impl Framer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sonar::protocol::{MessageHeader, msg_id};
+    use crate::sonar::protocol::MessageHeader;
 
     fn dummy() -> Vec<u8> {
         let mut b = Vec::new();
@@ -120,6 +126,20 @@ mod tests {
         assert_eq!(frames, 2);
         assert!(errors >= 2);
         assert_eq!(f.pending(), 0);
+    }
+
+    #[test]
+    fn viewer_style_fire_without_payload_size_frames_as_53_bytes() {
+        use crate::sonar::protocol::{FireConfig, Layout, Message, SimpleFire};
+        let mut fire = SimpleFire::new(FireConfig::default(), Layout::V1, 0).encode();
+        fire[10..14].copy_from_slice(&0u32.to_le_bytes());
+        let mut f = Framer::new();
+        f.push(&fire);
+        f.push(&dummy());
+        let frame = f.next_frame().unwrap().unwrap();
+        assert_eq!(frame.len(), 53);
+        assert!(matches!(Message::decode(&frame), Ok(Message::SimpleFire(s)) if s.config.range == 30.0));
+        assert_eq!(f.next_frame().unwrap().unwrap().len(), 16);
     }
 
     #[test]

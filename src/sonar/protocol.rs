@@ -631,7 +631,8 @@ impl Message {
     /// Decodes one whole message (as returned by [`super::Framer`]).
     pub fn decode(buf: &[u8]) -> Result<Self, DecodeError> {
         let header = MessageHeader::decode(buf)?;
-        if buf.len() != header.message_len() {
+        let fire_without_size = header.msg_id == msg_id::SIMPLE_FIRE && header.payload_size == 0;
+        if buf.len() != header.message_len() && !(fire_without_size && buf.len() == FIRE_V1_LEN) {
             return Err(DecodeError::WrongLength { what: "message", expected: header.message_len(), got: buf.len() });
         }
         let payload = &buf[HEADER_LEN..];

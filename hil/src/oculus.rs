@@ -1,0 +1,210 @@
+//! An emulated Oculus M750d: status datagrams about once a second, the TCP data port, fire
+//! messages accepted in every form real clients send (v1 or v2, payloadSize 0, 37 or 73), pings
+//! at the requested rate synthesised at the vehicle's true pose, dummies in standby, and the
+//! last configuration kept across client reconnects (as the real sonar keeps it across power
+//! cycles).
+
+use oislam::geometry::Pose2;
+use oislam::sim::mission::{MissionConfig, ping_message, status_message};
+use oislam::sim::sonar::{AcousticScene, PingGeometry, SonarSynthesizer, speed_of_sound};
+use oislam::sim::vehicle::{Vehicle, VehicleLimits};
+use oislam::sim::{Trajectory, World};
+use oislam::sonar::protocol::{FireConfig, Layout, Message, MessageHeader, SimpleFire, msg_id};
+use oislam::sonar::{Framer, M750D_DEVICE_ID};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::io::{self, Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Maximum ping rate of a `pingRate` value; `None` is standby.
+pub fn ping_rate_hz(code: u8) -> Option<f64> {
+    match code {
+        0 => Some(10.0),
+        1 => Some(15.0),
+        2 => Some(40.0),
+        3 => Some(5.0),
+        4 => Some(2.0),
+        _ => None,
+    }
+}
+
+/// The sonar's own state: what it was last asked for and what it has sent.
+#[derive(Debug, Clone)]
+pub struct SonarState {
+    pub fire: Option<(FireConfig, Layout)>,
+    pub next_ping_id: u32,
+    pub fires_received: u64,
+}
+
+impl SonarState {
+    /// Applies one message from the client; fires are the only ones that change the state.
+    pub fn handle(&mut self, message: &Message) {
+        if let Message::SimpleFire(SimpleFire { config, layout, .. }) = message {
+            self.fire = Some((*config, *layout));
+            self.fires_received += 1;
+        }
+    }
+
+    /// Seconds between pings for the current request: the requested rate, capped by the two-way
+    /// travel time to the set range. `None` in standby or before any fire.
+    pub fn ping_interval(&self, sound_speed: f64) -> Option<f64> {
+        let (fire, _) = self.fire?;
+        let rate = ping_rate_hz(fire.ping_rate)?;
+        let travel = 2.0 * fire.range.clamp(0.1, 120.0) / sound_speed;
+        Some((1.0 / rate).max(travel))
+    }
+}
+
+/// Where the emulator listens and whom it tells it exists.
+pub struct Endpoints {
+    pub data: TcpListener,
+    pub status: UdpSocket,
+    pub status_to: SocketAddr,
+}
+
+pub struct SonarEmulator {
+    world: World,
+    vehicle: Vehicle,
+    config: MissionConfig,
+    scene: AcousticScene,
+    rng: ChaCha8Rng,
+    pub state: SonarState,
+    /// Mission seconds per wall-clock second.
+    speed: f64,
+    sound_speed: f64,
+}
+
+impl SonarEmulator {
+    pub fn new(world: World, trajectory: &Trajectory, config: MissionConfig, speed: f64) -> Self {
+        let scene = AcousticScene::of_mission(&world, &config.sonar);
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        rng.set_stream(2);
+        let sound_speed = speed_of_sound(config.sonar.water_temperature_c, 35.0, trajectory.depth_m);
+        Self {
+            vehicle: Vehicle::new(trajectory, VehicleLimits::default()),
+            world,
+            config,
+            scene,
+            rng,
+            state: SonarState { fire: None, next_ping_id: 1, fires_received: 0 },
+            speed,
+            sound_speed,
+        }
+    }
+
+    /// The vehicle's true pose now.
+    pub fn true_pose(&self) -> Pose2 {
+        self.vehicle.state.pose
+    }
+
+    fn ping_bytes(&mut self, fire: &FireConfig, layout: Layout) -> Vec<u8> {
+        let s = self.vehicle.state;
+        let geometry = PingGeometry {
+            pose: self.config.mounting.sonar_pose(&s.pose),
+            depth_m: s.depth + self.config.mounting.z_m,
+            tilt_deg: self.config.mounting.tilt_deg,
+        };
+        // The synthesiser is cheap to build next to a ping and follows every change of request.
+        let synth = SonarSynthesizer::new(self.config.sonar, *fire, self.sound_speed);
+        let image = synth.synthesize(&self.scene, &geometry, &mut self.rng);
+        let heading = self.world.georef.x_axis_heading_deg.to_radians();
+        let uptime = s.t + self.config.autopilot_uptime_s;
+        let ping = ping_message(fire, layout, self.state.next_ping_id, uptime, self.sound_speed, &image, &s, heading);
+        self.state.next_ping_id = self.state.next_ping_id.wrapping_add(1);
+        ping.encode()
+    }
+
+    /// Serves until `stop` is set or the trajectory ends. One client at a time, like the
+    /// device's data port.
+    pub fn serve(&mut self, endpoints: &Endpoints, stop: &AtomicBool) -> io::Result<()> {
+        endpoints.data.set_nonblocking(true)?;
+        let start = Instant::now();
+        let mut client: Option<(TcpStream, SocketAddr, Framer, Vec<u8>)> = None;
+        let (mut next_status, mut next_dummy, mut next_ping) = (0.0, 0.0, 0.0);
+        let mut sim_t = 0.0;
+        while !stop.load(Ordering::Relaxed) && !self.vehicle.finished() {
+            let now = start.elapsed().as_secs_f64() * self.speed;
+            while sim_t < now {
+                self.vehicle.step(self.config.step_s);
+                sim_t += self.config.step_s;
+            }
+            if client.is_none()
+                && let Ok((stream, peer)) = endpoints.data.accept()
+            {
+                stream.set_nonblocking(true)?;
+                stream.set_nodelay(true)?;
+                client = Some((stream, peer, Framer::new(), Vec::new()));
+            }
+            if sim_t >= next_status {
+                next_status += 1.0;
+                let mut status = status_message(0);
+                status.connected_ip_addr = match client.as_ref().map(|c| c.1.ip()) {
+                    Some(std::net::IpAddr::V4(ip)) => ip.octets(),
+                    _ => [0; 4],
+                };
+                // A lost datagram is what UDP does; the next one follows in a second.
+                let _ = endpoints.status.send_to(&status.encode(), endpoints.status_to);
+            }
+            let mut drop_client = false;
+            if let Some((stream, _, framer, out)) = client.as_mut() {
+                let mut buf = [0u8; 4096];
+                match stream.read(&mut buf) {
+                    Ok(0) => drop_client = true,
+                    Ok(n) => framer.push(&buf[..n]),
+                    Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
+                    Err(_) => drop_client = true,
+                }
+                loop {
+                    match framer.next_frame() {
+                        Ok(Some(frame)) => {
+                            if let Ok(m) = Message::decode(&frame) {
+                                self.state.handle(&m);
+                            }
+                        }
+                        Ok(None) => break,
+                        Err(_) => continue,
+                    }
+                }
+                match (self.state.fire, self.state.ping_interval(self.sound_speed)) {
+                    (Some((fire, layout)), Some(interval)) if sim_t >= next_ping => {
+                        next_ping = sim_t + interval;
+                        let bytes = self.ping_bytes(&fire, layout);
+                        out.extend(bytes);
+                    }
+                    (Some(_), None) if sim_t >= next_dummy => {
+                        next_dummy = sim_t + 1.0;
+                        let mut b = Vec::new();
+                        MessageHeader { src_device_id: M750D_DEVICE_ID, msg_id: msg_id::DUMMY, ..Default::default() }
+                            .encode(&mut b);
+                        out.extend(b);
+                    }
+                    _ => {}
+                }
+                // Write what the socket takes now; the rest waits for the next turn.
+                while !out.is_empty() {
+                    match stream.write(out) {
+                        Ok(0) => {
+                            drop_client = true;
+                            break;
+                        }
+                        Ok(n) => {
+                            out.drain(..n);
+                        }
+                        Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
+                        Err(_) => {
+                            drop_client = true;
+                            break;
+                        }
+                    }
+                }
+            }
+            if drop_client {
+                client = None;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Ok(())
+    }
+}
