@@ -12,4 +12,5 @@ pub mod overhead;
 pub mod raster;
 pub mod record;
 pub mod sim;
+pub mod slam;
 pub mod sonar;

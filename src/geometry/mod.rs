@@ -8,4 +8,4 @@ mod polygon;
 mod se2;
 
 pub use polygon::{Circle, Polygon, RayCrossing, Segment, Shape};
-pub use se2::{Point2, Pose2, wrap_angle};
+pub use se2::{Mat3, Point2, Pose2, Tangent, right_jacobian, right_jacobian_inverse, wrap_angle};

@@ -115,6 +115,77 @@ impl Pose2 {
     }
 }
 
+/// The SE(2) tangent space, ordered (x, y, theta) as in GTSAM and g2o: translation first.
+pub type Tangent = nalgebra::Vector3<f64>;
+/// A 3 x 3 matrix on the tangent space (Jacobians, information, covariance).
+pub type Mat3 = nalgebra::Matrix3<f64>;
+
+/// `sin(t)/t` and `(1 - cos(t))/t`, with series near 0.
+fn sinc_terms(t: f64) -> (f64, f64) {
+    if t.abs() < 1e-5 {
+        (1.0 - t * t / 6.0, t / 2.0 - t * t * t / 24.0)
+    } else {
+        (t.sin() / t, (1.0 - t.cos()) / t)
+    }
+}
+
+impl Pose2 {
+    /// The group exponential: the pose reached by moving along `v` for unit time.
+    pub fn exp(v: &Tangent) -> Pose2 {
+        let (a, b) = sinc_terms(v[2]);
+        Pose2::new(a * v[0] - b * v[1], b * v[0] + a * v[1], v[2])
+    }
+
+    /// The group logarithm, inverse of [`Pose2::exp`] for yaw in (-pi, pi].
+    pub fn log(&self) -> Tangent {
+        let t = self.yaw;
+        let (a, b) = sinc_terms(t);
+        let d = a * a + b * b;
+        Tangent::new((a * self.x + b * self.y) / d, (-b * self.x + a * self.y) / d, t)
+    }
+
+    /// Maps tangent vectors at the child frame to the parent frame: `self Exp(v) = Exp(Ad v) self`.
+    pub fn adjoint(&self) -> Mat3 {
+        let (s, c) = self.yaw.sin_cos();
+        Mat3::new(c, -s, self.y, s, c, -self.x, 0.0, 0.0, 1.0)
+    }
+
+    /// Right perturbation: `self * Exp(delta)`.
+    pub fn retract(&self, delta: &Tangent) -> Pose2 {
+        self.compose(&Pose2::exp(delta))
+    }
+
+    /// `Log(self^-1 * other)`: the tangent vector that takes `self` to `other`.
+    pub fn local(&self, other: &Pose2) -> Tangent {
+        self.between(other).log()
+    }
+}
+
+/// The right Jacobian of SE(2) at `v`: `Exp(v + d) ~ Exp(v) Exp(Jr(v) d)`.
+pub fn right_jacobian(v: &Tangent) -> Mat3 {
+    let (r1, r2, t) = (v[0], v[1], v[2]);
+    if t.abs() < 1e-5 {
+        return Mat3::new(1.0, t / 2.0, -r2 / 2.0, -t / 2.0, 1.0, r1 / 2.0, 0.0, 0.0, 1.0);
+    }
+    let (s, c) = t.sin_cos();
+    Mat3::new(
+        s / t,
+        (1.0 - c) / t,
+        (t * r1 - r2 + r2 * c - r1 * s) / (t * t),
+        (c - 1.0) / t,
+        s / t,
+        (r1 + t * r2 - r1 * c - r2 * s) / (t * t),
+        0.0,
+        0.0,
+        1.0,
+    )
+}
+
+/// The inverse of [`right_jacobian`].
+pub fn right_jacobian_inverse(v: &Tangent) -> Mat3 {
+    right_jacobian(v).try_inverse().unwrap_or_else(Mat3::identity)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,0 +1,7 @@
+//! Sonar pose-graph SLAM: the stages (CFAR, projection, dead reckoning, keyframes, ICP, scan
+//! matching, PCM), the SE(2) back end, and the driver that owns the state.
+
+pub mod g2o;
+pub mod pose_graph;
+
+pub use pose_graph::{BetweenFactor, Factor, Key, LmParams, NoiseModel, PoseGraph, PriorFactor, RobustKernel, Values};
