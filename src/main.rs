@@ -3,12 +3,16 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use oislam::eval::pictures::{ping_fan_picture, ping_polar_picture, save_png, world_picture};
+use oislam::eval::pictures::{Track, overlay_picture, ping_fan_picture, ping_polar_picture, save_png, world_picture};
 use oislam::record::{RecordReader, Stream};
 use oislam::sim::export::write_simulation;
 use oislam::sim::{BUILTIN_WORLDS, MissionConfig, resolve_trajectory, resolve_world};
 use oislam::sonar::protocol::Message;
 use oislam::sonar::{Framer, PolarImage};
+use oislam::eval::metrics::{Trajectory, evaluate};
+use oislam::slam::driver::{Link, SlamConfig, StageClock};
+use oislam::slam::offline::{OfflineRun, run_recording};
+use oislam::slam::report::{SlamReport, report, write_outputs};
 use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
@@ -61,6 +65,20 @@ enum Command {
     },
     /// Summarise a recording: metadata, records per stream, time span, damage.
     Record { recording: PathBuf },
+    /// Run sonar SLAM over a recording and write trajectories, map, graph and report.
+    Slam {
+        recording: PathBuf,
+        /// The baseline without overhead-image factors.
+        #[arg(long)]
+        no_oi: bool,
+        /// SLAM configuration (TOML, sections of `SlamConfig`); defaults otherwise.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// The paper's metrics of a TUM trajectory against ground truth.
+    Eval { estimate: PathBuf, ground_truth: PathBuf },
 }
 
 #[derive(Subcommand)]
@@ -89,13 +107,108 @@ enum WorldCommand {
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Demo { out } => simulate("val-marina", "fly-through-lr", 0, None, &out),
+        Command::Demo { out } => demo(&out),
         Command::Sim { world, trajectory, seed, config, out } => {
             simulate(&world, &trajectory, seed, config.as_deref(), &out)
         }
         Command::World { command } => world_command(command),
         Command::Ping { recording, index, out, width } => render_ping(&recording, index, &out, width),
         Command::Record { recording } => record_info(&recording),
+        Command::Slam { recording, no_oi, config, out } => {
+            if !no_oi {
+                bail!("overhead-image factors need the trained network, which is not part of this build yet; run the baseline with --no-oi");
+            }
+            let config = load_slam_config(config.as_deref())?;
+            let run = run_slam(&recording, config.clone())?;
+            print_metrics(&run.1);
+            write_outputs(&run.0, &config, &run.1, &out).with_context(|| format!("writing {}", out.display()))?;
+            println!("wrote keyframes.tum, dead_reckoning.tum, map.csv, graph.g2o, config.toml, report.json in {}", out.display());
+            Ok(())
+        }
+        Command::Eval { estimate, ground_truth } => {
+            let m = evaluate(&Trajectory::load_tum(&estimate)?, &Trajectory::load_tum(&ground_truth)?)?;
+            println!("{}", serde_json::to_string_pretty(&m)?);
+            Ok(())
+        }
+    }
+}
+
+/// The main job on the built-in default: simulate, run dead reckoning and the baseline SLAM,
+/// print the paper's table and draw the overlay.
+fn demo(out: &Path) -> Result<()> {
+    let (world_name, trajectory) = ("val-marina", "fly-through-lr");
+    simulate(world_name, trajectory, 0, None, out)?;
+    let config = SlamConfig::default();
+    let recording = out.join("mission.oisrec");
+    let (run, rep) = run_slam(&recording, config.clone())?;
+    print_metrics(&rep);
+    let slam_out = out.join("slam");
+    write_outputs(&run, &config, &rep, &slam_out).with_context(|| format!("writing {}", slam_out.display()))?;
+    let world = resolve_world(world_name)?;
+    let keyframes = run.keyframe_trajectory();
+    let dr = run.dead_reckoning_trajectory();
+    let links: Vec<(usize, usize)> =
+        run.slam.links.iter().filter_map(|l| if let Link::Loop { from, to } = l { Some((*from, *to)) } else { None }).collect();
+    let img = overlay_picture(
+        &world,
+        0.2,
+        &run.truth,
+        &keyframes,
+        &[Track { trajectory: &dr, colour: [255, 60, 60] }, Track { trajectory: &keyframes, colour: [255, 220, 0] }],
+        &run.slam.map_points(),
+        &links,
+    );
+    save_png(&img, &out.join("overlay.png"))?;
+    std::fs::copy(slam_out.join("report.json"), out.join("report.json"))?;
+    println!("wrote overlay.png (green truth, red dead reckoning, yellow SLAM, cyan map, magenta loop closures) and report.json in {}", out.display());
+    Ok(())
+}
+
+fn load_slam_config(path: Option<&Path>) -> Result<SlamConfig> {
+    match path {
+        Some(p) => Ok(toml::from_str(&std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
+            .with_context(|| format!("{}: invalid SLAM configuration", p.display()))?),
+        None => Ok(SlamConfig::default()),
+    }
+}
+
+/// A wall clock for the per-stage timings of reports (the stages never read it themselves).
+struct WallClock(std::time::Instant);
+
+impl StageClock for WallClock {
+    fn now_s(&self) -> f64 {
+        self.0.elapsed().as_secs_f64()
+    }
+}
+
+fn run_slam(recording: &Path, config: SlamConfig) -> Result<(OfflineRun, SlamReport)> {
+    let size = std::fs::metadata(recording).with_context(|| format!("reading {}", recording.display()))?.len();
+    let bar = ProgressBar::new(size.max(1)).with_style(
+        ProgressStyle::with_template("slam {bar:40} {percent:>3}% {elapsed_precise} eta {eta}").expect("valid template"),
+    );
+    let start = std::time::Instant::now();
+    let run = run_recording(recording, config, Box::new(WallClock(start)), |off| bar.set_position(off))?;
+    bar.finish_and_clear();
+    for w in &run.warnings {
+        eprintln!("warning: {w}");
+    }
+    let rep = report(&run, recording, start.elapsed().as_secs_f64());
+    Ok((run, rep))
+}
+
+fn print_metrics(r: &SlamReport) {
+    println!(
+        "{} pings, {} keyframes; SSM {} accepted; loops {} accepted, {} candidates; {:.1} s of data in {:.1} s",
+        r.sonar_pings, r.keyframes, r.stats.ssm_accepted, r.stats.loops_accepted, r.stats.nssm_candidates, r.duration_s, r.wall_time_s
+    );
+    if let (Some(d), Some(s)) = (&r.dead_reckoning_metrics, &r.slam_metrics) {
+        println!("{:<16} {:>10} {:>10} {:>10} {:>10} {:>10}", "", "MAE m", "RMSE m", "MAE deg", "RMSE deg", "ATE m");
+        for (name, m) in [("dead reckoning", d), ("sonar SLAM", s)] {
+            println!(
+                "{name:<16} {:>10.3} {:>10.3} {:>10.2} {:>10.2} {:>10.3}",
+                m.position_mae_m, m.position_rmse_m, m.yaw_mae_deg, m.yaw_rmse_deg, m.ate_rmse_m
+            );
+        }
     }
 }
 

@@ -2,6 +2,7 @@
 //! companion reads on a BlueOS vehicle.
 
 mod ardusub;
+pub mod intake;
 mod samples;
 
 pub use ardusub::{COMPANION_SYSID, DVL_COMPID, DVL_SYSID, MavlinkEncoder};

@@ -91,3 +91,56 @@ fn copper(v: u8) -> [u8; 3] {
     let t = v as f64 / 255.0;
     [(255.0 * (1.25 * t).min(1.0)) as u8, (255.0 * 0.7812 * t) as u8, (255.0 * 0.4975 * t) as u8]
 }
+
+/// A trajectory to draw in the overlay, with its colour.
+pub struct Track<'a> {
+    pub trajectory: &'a crate::eval::metrics::Trajectory,
+    pub colour: [u8; 3],
+}
+
+/// The paper's Fig. 6: the overhead image with the ground truth and estimated trajectories,
+/// the sonar map and the loop-closure factors. Estimates live in the SLAM frame; they are
+/// anchored at the first keyframe's true pose (what the metrics do as well). Pose pairs in
+/// `links` are keyframe indices into `keyframes`.
+pub fn overlay_picture(
+    world: &World,
+    resolution_m: f64,
+    truth: &crate::eval::metrics::Trajectory,
+    keyframes: &crate::eval::metrics::Trajectory,
+    tracks: &[Track],
+    map: &[Point2],
+    links: &[(usize, usize)],
+) -> RgbImage {
+    let camera = CameraModel { resolution_m, texture: false, ..CameraModel::default() };
+    let ov = render_overhead(world, &camera);
+    let mut img = ov.rgb;
+    for p in img.pixels_mut() {
+        *p = Rgb(p.0.map(|c| (c as f64 * 0.55) as u8));
+    }
+    let anchor = |tr: &crate::eval::metrics::Trajectory| -> Option<crate::geometry::Pose2> {
+        let (t0, e0) = (*tr.stamps.first()?, *tr.poses.first()?);
+        Some(truth.at(t0)?.compose(&e0.inverse()))
+    };
+    let px = |ned: Point2| ov.grid.ned_to_pixel(ned);
+    let Some(kf_anchor) = anchor(keyframes) else { return img };
+    for p in map {
+        draw_dot(&mut img, px(kf_anchor.transform_point(*p)), 0, [90, 220, 255]);
+    }
+    for &(a, b) in links {
+        if let (Some(pa), Some(pb)) = (keyframes.poses.get(a), keyframes.poses.get(b)) {
+            draw_line(&mut img, px(kf_anchor.compose(pa).translation()), px(kf_anchor.compose(pb).translation()), [255, 0, 255]);
+        }
+    }
+    let polyline = |img: &mut RgbImage, pts: Vec<Point2>, colour: [u8; 3]| {
+        for w in pts.windows(2) {
+            draw_line(img, px(w[0]), px(w[1]), colour);
+        }
+    };
+    polyline(&mut img, truth.poses.iter().map(|p| p.translation()).collect(), [60, 255, 60]);
+    for t in tracks {
+        if let Some(a) = anchor(t.trajectory) {
+            polyline(&mut img, t.trajectory.poses.iter().map(|p| a.compose(p).translation()).collect(), t.colour);
+        }
+    }
+    img
+}

@@ -38,7 +38,8 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ExportError + '_ {
     move |source| ExportError::Io { path: path.into(), source }
 }
 
-/// One line of a TUM trajectory: `t x y z qx qy qz qw`, NED, yaw about the down axis.
+/// One line of a TUM trajectory: `t x y z qx qy qz qw`, NED, yaw about the down axis; `t` on
+/// the companion's monotonic clock, like every time in the recording.
 pub fn tum_line(t_s: f64, g: &GroundTruth) -> String {
     let (s, c) = (g.yaw / 2.0).sin_cos();
     format!("{t_s:.6} {:.6} {:.6} {:.6} 0 0 {s:.9} {c:.9}", g.north, g.east, g.depth)
@@ -74,7 +75,6 @@ pub fn write_simulation(
     let mut first_t: Option<u64> = None;
     let mut last_t = 0u64;
     let mut error: Option<ExportError> = None;
-    let origin_ns = (config.companion_uptime_s * 1e9) as u64;
     run_mission(
         world,
         trajectory,
@@ -89,7 +89,7 @@ pub fn write_simulation(
             bytes += a.bytes.len() as u64;
             if a.stream == Stream::GroundTruth
                 && let Some(g) = GroundTruth::decode(&a.bytes)
-                && let Err(e) = writeln!(tum, "{}", tum_line((a.t_ns - origin_ns) as f64 * 1e-9, &g))
+                && let Err(e) = writeln!(tum, "{}", tum_line(a.t_ns as f64 * 1e-9, &g))
             {
                 error = Some(ExportError::Io { path: tum_path.clone(), source: e });
             }

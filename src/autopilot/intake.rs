@@ -1,0 +1,179 @@
+//! MAVLink intake: push bytes, pull decoded messages (framing separate from transports), and
+//! the conversion of ArduSub's messages back into samples. Resynchronises after garbage; a
+//! frame whose checksum fails costs one byte, not the stream.
+
+use super::samples::{AttitudeSample, DvlSample, ImuSample, PressureSample, TelemetrySample};
+use mavlink::dialects::ardupilotmega::MavMessage;
+use mavlink::{MavHeader, MavlinkReader};
+
+const STX_V2: u8 = 0xFD;
+const STX_V1: u8 = 0xFE;
+/// A MAVLink 2 frame is at most 280 bytes with its signature.
+const MAX_FRAME: usize = 280;
+
+/// Splits a byte stream into MAVLink 1/2 frames and decodes them with the ArduPilot dialect.
+#[derive(Debug, Default)]
+pub struct MavlinkFramer {
+    buf: Vec<u8>,
+    /// Bytes dropped while searching for frames (garbage, bad checksums, unknown messages).
+    pub skipped_bytes: u64,
+    pub frames: u64,
+}
+
+impl MavlinkFramer {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    pub fn push(&mut self, bytes: &[u8]) {
+        self.buf.extend_from_slice(bytes);
+        // Never hold more than a few frames of garbage.
+        if self.buf.len() > 64 * MAX_FRAME && !self.buf.starts_with(&[STX_V2]) && !self.buf.starts_with(&[STX_V1]) {
+            let keep = self.buf.len() - MAX_FRAME;
+            self.skipped_bytes += keep as u64;
+            self.buf.drain(..keep);
+        }
+    }
+
+    fn frame_len(&self) -> Option<usize> {
+        match *self.buf.first()? {
+            STX_V2 => {
+                let len = *self.buf.get(1)? as usize;
+                let signed = self.buf.get(2)? & 0x01 != 0;
+                Some(12 + len + if signed { 13 } else { 0 })
+            }
+            STX_V1 => Some(8 + *self.buf.get(1)? as usize),
+            _ => None,
+        }
+    }
+
+    /// The next message, or `None` when more bytes are needed.
+    pub fn next_message(&mut self) -> Option<(MavHeader, MavMessage)> {
+        loop {
+            let start = self.buf.iter().position(|&b| b == STX_V2 || b == STX_V1);
+            match start {
+                Some(0) => {}
+                Some(n) => {
+                    self.skipped_bytes += n as u64;
+                    self.buf.drain(..n);
+                }
+                None => {
+                    self.skipped_bytes += self.buf.len() as u64;
+                    self.buf.clear();
+                    return None;
+                }
+            }
+            let len = self.frame_len()?;
+            if self.buf.len() < len {
+                return None;
+            }
+            let version = if self.buf[0] == STX_V2 { mavlink::MavlinkVersion::V2 } else { mavlink::MavlinkVersion::V1 };
+            let decoded = MavlinkReader::new(&self.buf[..len]).read_message::<MavMessage>(version);
+            match decoded {
+                Ok(m) => {
+                    self.buf.drain(..len);
+                    self.frames += 1;
+                    return Some(m);
+                }
+                Err(_) => {
+                    // Not a frame here after all (or a damaged one): resume one byte on.
+                    self.skipped_bytes += 1;
+                    self.buf.drain(..1);
+                }
+            }
+        }
+    }
+}
+
+/// The sample a message carries, if it is one the companion uses.
+pub fn sample_of(message: &MavMessage) -> Option<TelemetrySample> {
+    let s = |ms: u32| ms as f64 * 1e-3;
+    const G: f64 = 9.80665;
+    Some(match message {
+        MavMessage::HEARTBEAT(_) => TelemetrySample::Heartbeat { time_boot_s: f64::NAN },
+        MavMessage::SYSTEM_TIME(m) => TelemetrySample::SystemTime { time_boot_s: s(m.time_boot_ms), unix_time_us: m.time_unix_usec },
+        MavMessage::ATTITUDE(m) => TelemetrySample::Attitude(AttitudeSample {
+            time_boot_s: s(m.time_boot_ms),
+            roll: m.roll as f64,
+            pitch: m.pitch as f64,
+            yaw: m.yaw as f64,
+            roll_rate: m.rollspeed as f64,
+            pitch_rate: m.pitchspeed as f64,
+            yaw_rate: m.yawspeed as f64,
+        }),
+        MavMessage::SCALED_IMU2(m) => TelemetrySample::Imu(ImuSample {
+            time_boot_s: s(m.time_boot_ms),
+            accel: [m.xacc, m.yacc, m.zacc].map(|v| v as f64 * G / 1e3),
+            gyro: [m.xgyro, m.ygyro, m.zgyro].map(|v| v as f64 / 1e3),
+        }),
+        MavMessage::SCALED_PRESSURE2(m) => TelemetrySample::Pressure(PressureSample {
+            time_boot_s: s(m.time_boot_ms),
+            pressure_pa: m.press_abs as f64 * 100.0,
+            temperature_c: m.temperature as f64 / 100.0,
+        }),
+        MavMessage::VISION_POSITION_DELTA(m) => TelemetrySample::Dvl(DvlSample {
+            // The DVL extension sends time_usec = 0: the arrival time stands for it.
+            time_boot_s: f64::NAN,
+            dt_s: m.time_delta_usec as f64 * 1e-6,
+            position_delta: m.position_delta.map(|v| v as f64),
+            angle_delta: m.angle_delta.map(|v| v as f64),
+            confidence: m.confidence as f64,
+        }),
+        _ => return None,
+    })
+}
+
+/// Maps the autopilot's boot clock to the companion's monotonic clock by the smallest
+/// observed (arrival - boot time): the transport latency's lower bound.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct BootClock {
+    offset: Option<f64>,
+}
+
+impl BootClock {
+    /// Feeds one message's boot time with its arrival time (both seconds); returns the time of
+    /// validity on the monotonic clock.
+    pub fn to_monotonic(&mut self, time_boot_s: f64, arrival_s: f64) -> f64 {
+        let d = arrival_s - time_boot_s;
+        let off = self.offset.map_or(d, |o| o.min(d));
+        self.offset = Some(off);
+        time_boot_s + off
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::autopilot::MavlinkEncoder;
+
+    #[test]
+    fn frames_survive_garbage_and_splitting() {
+        let mut enc = MavlinkEncoder::new();
+        let att = TelemetrySample::Attitude(AttitudeSample {
+            time_boot_s: 12.5,
+            roll: 0.0,
+            pitch: 0.0,
+            yaw: 1.0,
+            roll_rate: 0.0,
+            pitch_rate: 0.0,
+            yaw_rate: 0.1,
+        });
+        let mut stream = vec![0xFD, 3, 0, 0xFE, 1, 2];
+        stream.extend(enc.encode(&att));
+        let mut bad = enc.encode(&att);
+        bad[12] ^= 0xFF;
+        stream.extend(bad);
+        stream.extend(enc.encode(&att));
+        let mut f = MavlinkFramer::new();
+        let mut got = Vec::new();
+        for b in stream.chunks(5) {
+            f.push(b);
+            while let Some((_, m)) = f.next_message() {
+                got.push(sample_of(&m).unwrap());
+            }
+        }
+        assert_eq!(got.len(), 2);
+        assert!(matches!(got[0], TelemetrySample::Attitude(a) if (a.yaw - 1.0).abs() < 1e-6 && a.time_boot_s == 12.5));
+        assert!(f.skipped_bytes > 0);
+    }
+}

@@ -1,0 +1,447 @@
+//! The SLAM driver: the one stateful object. For every ping it asks dead reckoning where the
+//! vehicle is; at a keyframe it detects (CFAR), projects, matches the new keyframe against the
+//! previous ones (SSM), adds the factors, optimises, then looks for loop closures (NSSM) and
+//! keeps the pairwise-consistent ones (PCM), as in the paper.
+
+use super::cfar::{Cfar, CfarConfig};
+use super::dead_reckoning::{DeadReckoning, DeadReckoningConfig};
+use super::icp::{ConsensusGrid, GuessSearch, Icp, IcpConfig, IcpResult, ScanTarget};
+use super::pcm::{CHI2_3DOF_99, LoopCandidate, maximum_consistent_set};
+use super::pose_graph::{LmParams, NoiseModel, PoseGraph, RobustKernel, Values};
+use super::projection::{ProjectionConfig, Projector, voxel_downsample};
+use crate::geometry::{Mat3, Point2, Pose2, Tangent, wrap_angle};
+use crate::sonar::PolarImage;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashSet};
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KeyframeConfig {
+    pub translation_m: f64,
+    pub rotation_deg: f64,
+    pub min_interval_s: f64,
+}
+
+impl Default for KeyframeConfig {
+    fn default() -> Self {
+        Self { translation_m: 2.0, rotation_deg: 30.0, min_interval_s: 1.0 }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SsmConfig {
+    pub enable: bool,
+    pub target_frames: usize,
+    pub min_points: usize,
+    pub search: GuessSearch,
+    /// Largest correction of the search's guess that ICP may make.
+    pub max_translation_m: f64,
+    pub max_rotation_deg: f64,
+    /// Share of source points with a target point within the overlap distance.
+    pub min_overlap: f64,
+    pub sigmas: [f64; 3],
+}
+
+impl Default for SsmConfig {
+    fn default() -> Self {
+        Self {
+            enable: true,
+            target_frames: 3,
+            min_points: 30,
+            search: GuessSearch::default(),
+            max_translation_m: 1.5,
+            max_rotation_deg: 10.0,
+            min_overlap: 0.5,
+            sigmas: [0.1, 0.1, 0.01],
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NssmConfig {
+    pub enable: bool,
+    /// Loop closures only to keyframes at least this many keyframes older.
+    pub min_separation: usize,
+    pub source_frames: usize,
+    /// Keyframes on each side of the candidate that form the target.
+    pub target_neighbours: usize,
+    /// Candidates: keyframes whose sonar fan centre lies within this distance of ours.
+    pub fan_distance_m: f64,
+    pub min_points: usize,
+    pub search: GuessSearch,
+    pub max_translation_m: f64,
+    pub max_rotation_deg: f64,
+    pub min_overlap: f64,
+    /// PCM window (in source keyframes) and the smallest consistent set accepted.
+    pub pcm_window: usize,
+    pub min_pcm: usize,
+    /// Added to the ICP covariance so that no loop closure is overconfident.
+    pub sigma_floor: [f64; 3],
+}
+
+impl Default for NssmConfig {
+    fn default() -> Self {
+        Self {
+            enable: true,
+            min_separation: 10,
+            source_frames: 5,
+            target_neighbours: 2,
+            fan_distance_m: 12.0,
+            min_points: 50,
+            search: GuessSearch { half_width_m: 3.0, half_angle_deg: 12.0, translation_steps: 13, rotation_steps: 9, ..GuessSearch::default() },
+            max_translation_m: 3.0,
+            max_rotation_deg: 15.0,
+            min_overlap: 0.55,
+            pcm_window: 5,
+            min_pcm: 2,
+            sigma_floor: [0.1, 0.1, 0.01],
+        }
+    }
+}
+
+/// Every SLAM parameter; serialised as the effective configuration of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct SlamConfig {
+    pub cfar: CfarConfig,
+    pub projection: ProjectionConfig,
+    pub dead_reckoning: DeadReckoningConfig,
+    pub keyframe: KeyframeConfig,
+    pub icp: IcpConfig,
+    pub ssm: SsmConfig,
+    pub nssm: NssmConfig,
+    pub noise: NoiseConfig,
+    pub optimizer: LmParams,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NoiseConfig {
+    pub prior_sigmas: [f64; 3],
+    /// Dead-reckoning factor between keyframes when SSM fails.
+    pub odometry_sigmas: [f64; 3],
+    /// The AHRS heading at each keyframe as a unary factor, degrees (0: none).
+    pub heading_sigma_deg: f64,
+}
+
+impl Default for NoiseConfig {
+    fn default() -> Self {
+        Self { prior_sigmas: [0.1, 0.1, 0.01], odometry_sigmas: [0.2, 0.2, 0.02], heading_sigma_deg: 1.0 }
+    }
+}
+
+/// Where measured time comes from for the per-stage timings in reports; the algorithms never
+/// read a clock themselves.
+pub trait StageClock {
+    fn now_s(&self) -> f64;
+}
+
+/// A clock that always reads 0: deterministic runs and tests.
+pub struct NoClock;
+
+impl StageClock for NoClock {
+    fn now_s(&self) -> f64 {
+        0.0
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Keyframe {
+    pub time: f64,
+    pub dead_reckoning: Pose2,
+    /// Detections in the vehicle frame.
+    pub points: Vec<Point2>,
+}
+
+/// A factor the driver added between keyframes, for reports and pictures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum Link {
+    Odometry { from: usize, to: usize },
+    Ssm { from: usize, to: usize },
+    Loop { from: usize, to: usize },
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct SlamStats {
+    pub pings: u64,
+    pub pings_without_dead_reckoning: u64,
+    pub keyframes: u64,
+    pub ssm_accepted: u64,
+    pub ssm_rejected: BTreeMap<String, u64>,
+    pub nssm_candidates: u64,
+    pub nssm_rejected: BTreeMap<String, u64>,
+    pub loops_accepted: u64,
+    pub loops_rejected_by_pcm: u64,
+    pub optimizer_failures: u64,
+    /// Seconds spent per stage, from the injected clock.
+    pub seconds: BTreeMap<String, f64>,
+}
+
+pub struct Slam {
+    config: SlamConfig,
+    cfar: Cfar,
+    projector: Projector,
+    icp: Icp,
+    pub dead_reckoning: DeadReckoning,
+    pub keyframes: Vec<Keyframe>,
+    graph: PoseGraph,
+    pub values: Values,
+    window: Vec<(LoopCandidate, bool)>,
+    inserted: HashSet<(usize, usize)>,
+    pub links: Vec<Link>,
+    pub stats: SlamStats,
+    clock: Box<dyn StageClock>,
+}
+
+fn noise(s: &[f64; 3]) -> NoiseModel {
+    NoiseModel::from_sigmas(s[0], s[1], s[2])
+}
+
+impl Slam {
+    pub fn new(config: SlamConfig, clock: Box<dyn StageClock>) -> Self {
+        Self {
+            cfar: Cfar::new(config.cfar),
+            projector: Projector::new(config.projection),
+            icp: Icp::new(config.icp),
+            dead_reckoning: DeadReckoning::new(config.dead_reckoning),
+            keyframes: Vec::new(),
+            graph: PoseGraph::new(),
+            values: Values::default(),
+            window: Vec::new(),
+            inserted: HashSet::new(),
+            links: Vec::new(),
+            stats: SlamStats::default(),
+            clock,
+            config,
+        }
+    }
+
+    pub fn config(&self) -> &SlamConfig {
+        &self.config
+    }
+
+    fn timed<T>(&mut self, stage: &str, f: impl FnOnce(&mut Self) -> T) -> T {
+        let t0 = self.clock.now_s();
+        let out = f(self);
+        let dt = self.clock.now_s() - t0;
+        *self.stats.seconds.entry(stage.to_string()).or_default() += dt;
+        out
+    }
+
+    pub fn add_attitude(&mut self, t: f64, yaw: f64, yaw_rate: f64) {
+        self.dead_reckoning.add_attitude(t, yaw, yaw_rate);
+    }
+
+    pub fn add_dvl(&mut self, t: f64, dt: f64, delta: [f64; 2]) {
+        self.dead_reckoning.add_dvl(t, dt, delta);
+    }
+
+    /// The current estimate of the vehicle at `t`: the last keyframe's optimised pose moved by
+    /// dead reckoning since it.
+    pub fn estimate_at(&self, t: f64) -> Option<Pose2> {
+        let dr = self.dead_reckoning.pose_at(t)?;
+        let (k, kf) = self.keyframes.iter().enumerate().last()?;
+        Some(self.values.at(k).compose(&kf.dead_reckoning.between(&dr)))
+    }
+
+    /// Feeds one ping, valid at `t`. Returns the index of the keyframe it became, if any.
+    pub fn add_ping(&mut self, t: f64, img: &PolarImage) -> Option<usize> {
+        self.stats.pings += 1;
+        let Some(dr) = self.dead_reckoning.pose_at(t) else {
+            self.stats.pings_without_dead_reckoning += 1;
+            return None;
+        };
+        if let Some(last) = self.keyframes.last() {
+            let d = last.dead_reckoning.between(&dr);
+            let moved = d.translation().norm() >= self.config.keyframe.translation_m
+                || d.yaw.abs() >= self.config.keyframe.rotation_deg.to_radians();
+            if t - last.time < self.config.keyframe.min_interval_s || !moved {
+                return None;
+            }
+        }
+        let detections = self.timed("cfar", |s| s.cfar.detect(img));
+        let points = self.timed("projection", |s| s.projector.project(img, &detections));
+        let k = self.keyframes.len();
+        self.keyframes.push(Keyframe { time: t, dead_reckoning: dr, points });
+        self.stats.keyframes += 1;
+        self.add_keyframe_factors(k, dr);
+        self.timed("optimize", |s| s.optimize());
+        if self.config.nssm.enable && k >= self.config.nssm.min_separation {
+            let added = self.timed("nssm", |s| s.loop_closure(k));
+            if added {
+                self.timed("optimize", |s| s.optimize());
+            }
+        }
+        self.dead_reckoning.forget_before(t - 5.0);
+        Some(k)
+    }
+
+    fn add_keyframe_factors(&mut self, k: usize, dr: Pose2) {
+        let n = self.config.noise;
+        if k == 0 {
+            self.values.insert(0, dr);
+            self.graph.add_prior(0, dr, noise(&n.prior_sigmas));
+        } else {
+            let odom = self.keyframes[k - 1].dead_reckoning.between(&dr);
+            let guess = self.values.at(k - 1).compose(&odom);
+            self.values.insert(k, guess);
+            match self.timed("ssm", |s| s.sequential_scan_match(k, odom)) {
+                Ok(r) => {
+                    self.stats.ssm_accepted += 1;
+                    self.graph.add_between(k - 1, k, r.transform, noise(&self.config.ssm.sigmas), RobustKernel::None);
+                    self.links.push(Link::Ssm { from: k - 1, to: k });
+                }
+                Err(reason) => {
+                    *self.stats.ssm_rejected.entry(reason.into()).or_default() += 1;
+                    self.graph.add_between(k - 1, k, odom, noise(&n.odometry_sigmas), RobustKernel::None);
+                    self.links.push(Link::Odometry { from: k - 1, to: k });
+                }
+            }
+        }
+        if n.heading_sigma_deg > 0.0 {
+            // The AHRS heading is absolute (compass): loose in position, tight in yaw.
+            let at = self.values.at(k);
+            let heading = Pose2::new(at.x, at.y, dr.yaw);
+            self.graph.add_prior(k, heading, NoiseModel::from_sigmas(1e3, 1e3, n.heading_sigma_deg.to_radians()));
+        }
+    }
+
+    /// Points of keyframes `keys`, in the frame of keyframe `frame` (current estimates).
+    fn cloud_in_frame(&self, keys: impl Iterator<Item = usize>, frame: usize) -> Vec<Point2> {
+        let inv = self.values.at(frame).inverse();
+        let mut pts = Vec::new();
+        for j in keys {
+            let t = inv.compose(&self.values.at(j));
+            pts.extend(self.keyframes[j].points.iter().map(|p| t.transform_point(*p)));
+        }
+        voxel_downsample(&pts, self.config.projection.voxel_size_m)
+    }
+
+    /// Search, then ICP; the result if it passes the gates.
+    fn register(&self, source: &[Point2], target: Vec<Point2>, guess: Pose2, search: &GuessSearch, gates: (f64, f64, f64)) -> Result<IcpResult, &'static str> {
+        let grid = ConsensusGrid::new(&target, search.cell_m, search.consensus_distance_m).ok_or("target too large")?;
+        let (start, _) = grid.search(source, &guess, search);
+        let target = ScanTarget::new(target).ok_or("empty target")?;
+        let r = self.icp.align(source, &target, start).ok_or("icp failed")?;
+        let d = start.between(&r.transform);
+        if d.translation().norm() > gates.0 || d.yaw.abs() > gates.1.to_radians() {
+            return Err("icp moved too far");
+        }
+        if r.overlap < gates.2 {
+            return Err("overlap too small");
+        }
+        Ok(r)
+    }
+
+    fn sequential_scan_match(&self, k: usize, odom: Pose2) -> Result<IcpResult, &'static str> {
+        let c = &self.config.ssm;
+        if !c.enable {
+            return Err("disabled");
+        }
+        let source = &self.keyframes[k].points;
+        let first = k.saturating_sub(c.target_frames);
+        let target = self.cloud_in_frame(first..k, k - 1);
+        if source.len() < c.min_points || target.len() < c.min_points {
+            return Err("too few points");
+        }
+        self.register(source, target, odom, &c.search, (c.max_translation_m, c.max_rotation_deg, c.min_overlap))
+    }
+
+    fn fan_centre(&self, k: usize) -> Point2 {
+        let half = 0.5 * self.keyframes[k].points.iter().map(|p| p.norm()).fold(0.0, f64::max).max(10.0);
+        self.values.at(k).transform_point(Point2::new(half, 0.0))
+    }
+
+    /// Looks for a loop closure of keyframe `k`; true when factors were added.
+    fn loop_closure(&mut self, k: usize) -> bool {
+        let c = self.config.nssm;
+        let centre = self.fan_centre(k);
+        let newest = k - c.min_separation;
+        let best = (0..=newest)
+            .map(|j| (j, self.fan_centre(j).distance(centre)))
+            .filter(|(_, d)| *d <= c.fan_distance_m)
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        let Some((j, _)) = best else { return false };
+        self.stats.nssm_candidates += 1;
+        let source = self.cloud_in_frame(k + 1 - c.source_frames.min(k + 1)..k + 1, k);
+        let lo = j.saturating_sub(c.target_neighbours);
+        let hi = (j + c.target_neighbours).min(newest);
+        let target = self.cloud_in_frame(lo..hi + 1, j);
+        let reject = |s: &mut Self, why: &str| {
+            *s.stats.nssm_rejected.entry(why.into()).or_default() += 1;
+            false
+        };
+        if source.len() < c.min_points || target.len() < c.min_points {
+            return reject(self, "too few points");
+        }
+        let guess = self.values.at(j).between(&self.values.at(k));
+        let r = match self.register(&source, target, guess, &c.search, (c.max_translation_m, c.max_rotation_deg, c.min_overlap)) {
+            Ok(r) => r,
+            Err(why) => return reject(self, why),
+        };
+        let floor = Mat3::from_diagonal(&Tangent::new(c.sigma_floor[0].powi(2), c.sigma_floor[1].powi(2), c.sigma_floor[2].powi(2)));
+        let covariance = r.information.try_inverse().unwrap_or(floor * 100.0) + floor;
+        let candidate = LoopCandidate { source: k, target: j, measured: r.transform, covariance };
+        self.window.retain(|(w, _)| k - w.source <= c.pcm_window);
+        self.window.push((candidate, false));
+        if self.window.len() < c.min_pcm {
+            return false;
+        }
+        let list: Vec<LoopCandidate> = self.window.iter().map(|w| w.0).collect();
+        let set = maximum_consistent_set(&list, &self.values.poses, CHI2_3DOF_99);
+        if set.len() < c.min_pcm {
+            self.stats.loops_rejected_by_pcm += 1;
+            return false;
+        }
+        let mut added = false;
+        for i in set {
+            let (cand, done) = &mut self.window[i];
+            if *done || !self.inserted.insert((cand.target, cand.source)) {
+                *done = true;
+                continue;
+            }
+            *done = true;
+            if let Some(n) = NoiseModel::from_covariance(&cand.covariance) {
+                self.graph.add_between(cand.target, cand.source, cand.measured, n, RobustKernel::None);
+                self.links.push(Link::Loop { from: cand.target, to: cand.source });
+                self.stats.loops_accepted += 1;
+                added = true;
+            }
+        }
+        added
+    }
+
+    fn optimize(&mut self) {
+        match self.graph.optimize(&self.values, &self.config.optimizer) {
+            Ok((v, _)) => self.values = v,
+            Err(_) => self.stats.optimizer_failures += 1,
+        }
+    }
+
+    /// Marginal covariance of the newest keyframe (for the autopilot and for reports).
+    pub fn latest_covariance(&mut self) -> Option<Mat3> {
+        let k = self.keyframes.len().checked_sub(1)?;
+        self.graph.marginal_covariances(&self.values, &[k]).ok()?.pop()
+    }
+
+    /// The map: every keyframe's points in the world frame.
+    pub fn map_points(&self) -> Vec<Point2> {
+        let mut out = Vec::new();
+        for (k, kf) in self.keyframes.iter().enumerate() {
+            let t = self.values.at(k);
+            out.extend(kf.points.iter().map(|p| t.transform_point(*p)));
+        }
+        out
+    }
+
+    pub fn graph(&self) -> &PoseGraph {
+        &self.graph
+    }
+}
+
+/// Heading difference helper for reports.
+pub fn yaw_error(a: &Pose2, b: &Pose2) -> f64 {
+    wrap_angle(a.yaw - b.yaw).abs()
+}
