@@ -12,14 +12,26 @@ fn main() {
     let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
     let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/posegraph");
     let files: Vec<PathBuf> = if args.is_empty() {
-        ["input_M3500_g2o.g2o", "M3500_P_toro.graph", "INTEL_P_toro.graph", "intel.g2o", "input_INTEL_g2o.g2o", "input_MITb_g2o.g2o", "CSAIL_P_toro.graph", "FR079_P_toro.graph"]
-            .iter()
-            .map(|f| data.join(f))
-            .collect()
+        [
+            "input_M3500_g2o.g2o",
+            "M3500_P_toro.graph",
+            "INTEL_P_toro.graph",
+            "intel.g2o",
+            "input_INTEL_g2o.g2o",
+            "input_MITb_g2o.g2o",
+            "CSAIL_P_toro.graph",
+            "FR079_P_toro.graph",
+        ]
+        .iter()
+        .map(|f| data.join(f))
+        .collect()
     } else {
         args.iter().map(PathBuf::from).collect()
     };
-    println!("{:<24} {:>6} {:>6} {:>14} {:>14} {:>5} {:>10}", "file", "poses", "edges", "initial", "final", "iters", "time_ms");
+    println!(
+        "{:<24} {:>6} {:>6} {:>14} {:>14} {:>5} {:>10}",
+        "file", "poses", "edges", "initial", "final", "iters", "time_ms"
+    );
     for f in files {
         if !f.exists() {
             println!("SKIPPED: {} not found", f.display());

@@ -3,16 +3,16 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use oislam::eval::metrics::{Trajectory, evaluate};
 use oislam::eval::pictures::{Track, overlay_picture, ping_fan_picture, ping_polar_picture, save_png, world_picture};
 use oislam::record::{RecordReader, Stream};
 use oislam::sim::export::write_simulation;
 use oislam::sim::{BUILTIN_WORLDS, MissionConfig, resolve_trajectory, resolve_world};
-use oislam::sonar::protocol::Message;
-use oislam::sonar::{Framer, PolarImage};
-use oislam::eval::metrics::{Trajectory, evaluate};
 use oislam::slam::driver::{Link, SlamConfig, StageClock};
 use oislam::slam::offline::{OfflineRun, run_recording};
 use oislam::slam::report::{SlamReport, report, write_outputs};
+use oislam::sonar::protocol::Message;
+use oislam::sonar::{Framer, PolarImage};
 use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
@@ -116,13 +116,18 @@ fn main() -> Result<()> {
         Command::Record { recording } => record_info(&recording),
         Command::Slam { recording, no_oi, config, out } => {
             if !no_oi {
-                bail!("overhead-image factors need the trained network, which is not part of this build yet; run the baseline with --no-oi");
+                bail!(
+                    "overhead-image factors need the trained network, which is not part of this build yet; run the baseline with --no-oi"
+                );
             }
             let config = load_slam_config(config.as_deref())?;
             let run = run_slam(&recording, config.clone())?;
             print_metrics(&run.1);
             write_outputs(&run.0, &config, &run.1, &out).with_context(|| format!("writing {}", out.display()))?;
-            println!("wrote keyframes.tum, dead_reckoning.tum, map.csv, graph.g2o, config.toml, report.json in {}", out.display());
+            println!(
+                "wrote keyframes.tum, dead_reckoning.tum, map.csv, graph.g2o, config.toml, report.json in {}",
+                out.display()
+            );
             Ok(())
         }
         Command::Eval { estimate, ground_truth } => {
@@ -146,9 +151,13 @@ fn demo(out: &Path) -> Result<()> {
     write_outputs(&run, &config, &rep, &slam_out).with_context(|| format!("writing {}", slam_out.display()))?;
     let world = resolve_world(world_name)?;
     let keyframes = run.keyframe_trajectory();
-    let dr = run.dead_reckoning_trajectory();
-    let links: Vec<(usize, usize)> =
-        run.slam.links.iter().filter_map(|l| if let Link::Loop { from, to } = l { Some((*from, *to)) } else { None }).collect();
+    let dr = run.dead_reckoning_at_keyframes();
+    let links: Vec<(usize, usize)> = run
+        .slam
+        .links
+        .iter()
+        .filter_map(|l| if let Link::Loop { from, to } = l { Some((*from, *to)) } else { None })
+        .collect();
     let img = overlay_picture(
         &world,
         0.2,
@@ -160,7 +169,10 @@ fn demo(out: &Path) -> Result<()> {
     );
     save_png(&img, &out.join("overlay.png"))?;
     std::fs::copy(slam_out.join("report.json"), out.join("report.json"))?;
-    println!("wrote overlay.png (green truth, red dead reckoning, yellow SLAM, cyan map, magenta loop closures) and report.json in {}", out.display());
+    println!(
+        "wrote overlay.png (green truth, red dead reckoning, yellow SLAM, cyan map, magenta loop closures) and report.json in {}",
+        out.display()
+    );
     Ok(())
 }
 
@@ -184,7 +196,8 @@ impl StageClock for WallClock {
 fn run_slam(recording: &Path, config: SlamConfig) -> Result<(OfflineRun, SlamReport)> {
     let size = std::fs::metadata(recording).with_context(|| format!("reading {}", recording.display()))?.len();
     let bar = ProgressBar::new(size.max(1)).with_style(
-        ProgressStyle::with_template("slam {bar:40} {percent:>3}% {elapsed_precise} eta {eta}").expect("valid template"),
+        ProgressStyle::with_template("slam {bar:40} {percent:>3}% {elapsed_precise} eta {eta}")
+            .expect("valid template"),
     );
     let start = std::time::Instant::now();
     let run = run_recording(recording, config, Box::new(WallClock(start)), |off| bar.set_position(off))?;
@@ -199,7 +212,13 @@ fn run_slam(recording: &Path, config: SlamConfig) -> Result<(OfflineRun, SlamRep
 fn print_metrics(r: &SlamReport) {
     println!(
         "{} pings, {} keyframes; SSM {} accepted; loops {} accepted, {} candidates; {:.1} s of data in {:.1} s",
-        r.sonar_pings, r.keyframes, r.stats.ssm_accepted, r.stats.loops_accepted, r.stats.nssm_candidates, r.duration_s, r.wall_time_s
+        r.sonar_pings,
+        r.keyframes,
+        r.stats.ssm_accepted,
+        r.stats.loops_accepted,
+        r.stats.nssm_candidates,
+        r.duration_s,
+        r.wall_time_s
     );
     if let (Some(d), Some(s)) = (&r.dead_reckoning_metrics, &r.slam_metrics) {
         println!("{:<16} {:>10} {:>10} {:>10} {:>10} {:>10}", "", "MAE m", "RMSE m", "MAE deg", "RMSE deg", "ATE m");

@@ -91,7 +91,9 @@ pub fn sample_of(message: &MavMessage) -> Option<TelemetrySample> {
     const G: f64 = 9.80665;
     Some(match message {
         MavMessage::HEARTBEAT(_) => TelemetrySample::Heartbeat { time_boot_s: f64::NAN },
-        MavMessage::SYSTEM_TIME(m) => TelemetrySample::SystemTime { time_boot_s: s(m.time_boot_ms), unix_time_us: m.time_unix_usec },
+        MavMessage::SYSTEM_TIME(m) => {
+            TelemetrySample::SystemTime { time_boot_s: s(m.time_boot_ms), unix_time_us: m.time_unix_usec }
+        }
         MavMessage::ATTITUDE(m) => TelemetrySample::Attitude(AttitudeSample {
             time_boot_s: s(m.time_boot_ms),
             roll: m.roll as f64,

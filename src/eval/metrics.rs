@@ -55,7 +55,11 @@ impl Trajectory {
                 continue;
             }
             let err = |m: String| MetricsError::Parse { path: path.into(), line: i + 1, message: m };
-            let v: Vec<f64> = line.split_whitespace().map(|x| x.parse::<f64>()).collect::<Result<_, _>>().map_err(|e| err(e.to_string()))?;
+            let v: Vec<f64> = line
+                .split_whitespace()
+                .map(|x| x.parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|e| err(e.to_string()))?;
             if v.len() != 8 || v.iter().any(|x| !x.is_finite()) {
                 return Err(err(format!("expected 8 finite numbers (t x y z qx qy qz qw), found {}", v.len())));
             }
@@ -126,7 +130,9 @@ pub fn evaluate(estimate: &Trajectory, truth: &Trajectory) -> Result<Metrics, Me
     let mean = |v: &[f64]| v.iter().sum::<f64>() / n;
     let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / n).sqrt();
     // Rigid alignment of the raw positions (closed form in 2-D).
-    let (ec, gc) = pairs.iter().fold((Point2::default(), Point2::default()), |(a, b), (e, g)| (a + e.translation(), b + g.translation()));
+    let (ec, gc) = pairs
+        .iter()
+        .fold((Point2::default(), Point2::default()), |(a, b), (e, g)| (a + e.translation(), b + g.translation()));
     let (ec, gc) = (ec.scale(1.0 / n), gc.scale(1.0 / n));
     let (mut sxx, mut sxy) = (0.0, 0.0);
     for (e, g) in &pairs {
@@ -135,7 +141,8 @@ pub fn evaluate(estimate: &Trajectory, truth: &Trajectory) -> Result<Metrics, Me
         sxy += a.cross(b);
     }
     let rot = sxy.atan2(sxx);
-    let ate: Vec<f64> = pairs.iter().map(|(e, g)| ((e.translation() - ec).rotate(rot) + gc).distance(g.translation())).collect();
+    let ate: Vec<f64> =
+        pairs.iter().map(|(e, g)| ((e.translation() - ec).rotate(rot) + gc).distance(g.translation())).collect();
     Ok(Metrics {
         matched: pairs.len(),
         position_mae_m: mean(&pos),

@@ -128,7 +128,12 @@ pub fn overlay_picture(
     }
     for &(a, b) in links {
         if let (Some(pa), Some(pb)) = (keyframes.poses.get(a), keyframes.poses.get(b)) {
-            draw_line(&mut img, px(kf_anchor.compose(pa).translation()), px(kf_anchor.compose(pb).translation()), [255, 0, 255]);
+            draw_line(
+                &mut img,
+                px(kf_anchor.compose(pa).translation()),
+                px(kf_anchor.compose(pb).translation()),
+                [255, 0, 255],
+            );
         }
     }
     let polyline = |img: &mut RgbImage, pts: Vec<Point2>, colour: [u8; 3]| {

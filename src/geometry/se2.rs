@@ -122,11 +122,7 @@ pub type Mat3 = nalgebra::Matrix3<f64>;
 
 /// `sin(t)/t` and `(1 - cos(t))/t`, with series near 0.
 fn sinc_terms(t: f64) -> (f64, f64) {
-    if t.abs() < 1e-5 {
-        (1.0 - t * t / 6.0, t / 2.0 - t * t * t / 24.0)
-    } else {
-        (t.sin() / t, (1.0 - t.cos()) / t)
-    }
+    if t.abs() < 1e-5 { (1.0 - t * t / 6.0, t / 2.0 - t * t * t / 24.0) } else { (t.sin() / t, (1.0 - t.cos()) / t) }
 }
 
 impl Pose2 {

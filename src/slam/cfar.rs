@@ -148,14 +148,21 @@ mod tests {
     #[test]
     fn false_alarm_rate_on_pure_noise_matches_the_configuration() {
         for pfa in [0.1, 0.01] {
-            let cfar = Cfar::new(CfarConfig { false_alarm_probability: pfa, intensity_gate: 0, ..CfarConfig::default() });
+            let cfar =
+                Cfar::new(CfarConfig { false_alarm_probability: pfa, intensity_gate: 0, ..CfarConfig::default() });
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
             let (rows, beams) = (600, 256);
             // Exponential (square-law) noise, mean 40, quantised to 8 bits.
             let intensity: Vec<u8> = (0..rows * beams)
                 .map(|_| (-40.0 * rng.random::<f64>().max(1e-12).ln()).round().min(255.0) as u8)
                 .collect();
-            let img = PolarImage { n_ranges: rows, n_beams: beams, range_resolution: 0.05, bearings: vec![0.0; beams], intensity };
+            let img = PolarImage {
+                n_ranges: rows,
+                n_beams: beams,
+                range_resolution: 0.05,
+                bearings: vec![0.0; beams],
+                intensity,
+            };
             let tested = (rows - 50) * beams;
             let rate = cfar.detect(&img).len() as f64 / tested as f64;
             assert!((rate / pfa - 1.0).abs() < 0.15, "pfa {pfa}: measured {rate}");

@@ -48,7 +48,14 @@ pub struct DeadReckoning {
 
 impl DeadReckoning {
     pub fn new(config: DeadReckoningConfig) -> Self {
-        Self { config, attitude: Vec::new(), history: Vec::new(), pose: Pose2::IDENTITY, last_dvl_t: None, stats: Default::default() }
+        Self {
+            config,
+            attitude: Vec::new(),
+            history: Vec::new(),
+            pose: Pose2::IDENTITY,
+            last_dvl_t: None,
+            stats: Default::default(),
+        }
     }
 
     pub fn add_attitude(&mut self, t: f64, yaw: f64, yaw_rate: f64) {
@@ -104,7 +111,7 @@ impl DeadReckoning {
         // The DVL head moves with the vehicle plus the lever arm's rotation: remove the latter.
         let body = Point2::new(delta[0] + rate * self.config.dvl_y_m * dt, delta[1] - rate * self.config.dvl_x_m * dt);
         let step = body.rotate(yaw);
-        let (_, end_yaw) = (0, self.heading_at(t).map_or(yaw, |h| h.0));
+        let end_yaw = self.heading_at(t).map_or(yaw, |h| h.0);
         self.pose = Pose2::new(self.pose.x + step.x, self.pose.y + step.y, end_yaw);
         self.last_dvl_t = Some(t);
         self.history.push((t, self.pose));

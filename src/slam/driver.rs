@@ -9,7 +9,7 @@ use super::icp::{ConsensusGrid, GuessSearch, Icp, IcpConfig, IcpResult, ScanTarg
 use super::pcm::{CHI2_3DOF_99, LoopCandidate, maximum_consistent_set};
 use super::pose_graph::{LmParams, NoiseModel, PoseGraph, RobustKernel, Values};
 use super::projection::{ProjectionConfig, Projector, voxel_downsample};
-use crate::geometry::{Mat3, Point2, Pose2, Tangent, wrap_angle};
+use crate::geometry::{Mat3, Point2, Pose2, Tangent};
 use crate::sonar::PolarImage;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashSet};
@@ -35,12 +35,14 @@ pub struct SsmConfig {
     pub target_frames: usize,
     pub min_points: usize,
     pub search: GuessSearch,
-    /// Largest correction of the search's guess that ICP may make.
+    /// Largest disagreement with dead reckoning accepted.
     pub max_translation_m: f64,
     pub max_rotation_deg: f64,
     /// Share of source points with a target point within the overlap distance.
     pub min_overlap: f64,
+    /// Added to the scan match's own covariance (sigmas).
     pub sigmas: [f64; 3],
+    pub kernel: RobustKernel,
 }
 
 impl Default for SsmConfig {
@@ -50,10 +52,11 @@ impl Default for SsmConfig {
             target_frames: 3,
             min_points: 30,
             search: GuessSearch::default(),
-            max_translation_m: 1.5,
-            max_rotation_deg: 10.0,
+            max_translation_m: 0.35,
+            max_rotation_deg: 3.0,
             min_overlap: 0.5,
-            sigmas: [0.1, 0.1, 0.01],
+            sigmas: [0.1, 0.1, 0.005],
+            kernel: RobustKernel::Huber { k: 1.345 },
         }
     }
 }
@@ -79,6 +82,8 @@ pub struct NssmConfig {
     pub min_pcm: usize,
     /// Added to the ICP covariance so that no loop closure is overconfident.
     pub sigma_floor: [f64; 3],
+    /// Loop closures that PCM let through can still be wrong: a robust kernel limits them.
+    pub kernel: RobustKernel,
 }
 
 impl Default for NssmConfig {
@@ -90,13 +95,20 @@ impl Default for NssmConfig {
             target_neighbours: 2,
             fan_distance_m: 12.0,
             min_points: 50,
-            search: GuessSearch { half_width_m: 3.0, half_angle_deg: 12.0, translation_steps: 13, rotation_steps: 9, ..GuessSearch::default() },
-            max_translation_m: 3.0,
-            max_rotation_deg: 15.0,
-            min_overlap: 0.55,
+            search: GuessSearch {
+                half_width_m: 3.0,
+                half_angle_deg: 12.0,
+                translation_steps: 13,
+                rotation_steps: 9,
+                ..GuessSearch::default()
+            },
+            max_translation_m: 1.5,
+            max_rotation_deg: 5.0,
+            min_overlap: 0.65,
             pcm_window: 5,
-            min_pcm: 2,
+            min_pcm: 3,
             sigma_floor: [0.1, 0.1, 0.01],
+            kernel: RobustKernel::Cauchy { k: 1.0 },
         }
     }
 }
@@ -242,7 +254,8 @@ impl Slam {
     /// dead reckoning since it.
     pub fn estimate_at(&self, t: f64) -> Option<Pose2> {
         let dr = self.dead_reckoning.pose_at(t)?;
-        let (k, kf) = self.keyframes.iter().enumerate().last()?;
+        let k = self.keyframes.len().checked_sub(1)?;
+        let kf = &self.keyframes[k];
         Some(self.values.at(k).compose(&kf.dead_reckoning.between(&dr)))
     }
 
@@ -287,16 +300,22 @@ impl Slam {
             let odom = self.keyframes[k - 1].dead_reckoning.between(&dr);
             let guess = self.values.at(k - 1).compose(&odom);
             self.values.insert(k, guess);
+            // Dead reckoning always links consecutive keyframes: it is what constrains the
+            // directions a scan match cannot see (along a wall).
+            self.graph.add_between(k - 1, k, odom, noise(&n.odometry_sigmas), RobustKernel::None);
+            self.links.push(Link::Odometry { from: k - 1, to: k });
             match self.timed("ssm", |s| s.sequential_scan_match(k, odom)) {
                 Ok(r) => {
                     self.stats.ssm_accepted += 1;
-                    self.graph.add_between(k - 1, k, r.transform, noise(&self.config.ssm.sigmas), RobustKernel::None);
-                    self.links.push(Link::Ssm { from: k - 1, to: k });
+                    let floor = self.config.ssm.sigmas;
+                    let cov = covariance_with_floor(&r.information, &floor);
+                    if let Some(model) = NoiseModel::from_covariance(&cov) {
+                        self.graph.add_between(k - 1, k, r.transform, model, self.config.ssm.kernel);
+                        self.links.push(Link::Ssm { from: k - 1, to: k });
+                    }
                 }
                 Err(reason) => {
                     *self.stats.ssm_rejected.entry(reason.into()).or_default() += 1;
-                    self.graph.add_between(k - 1, k, odom, noise(&n.odometry_sigmas), RobustKernel::None);
-                    self.links.push(Link::Odometry { from: k - 1, to: k });
                 }
             }
         }
@@ -320,14 +339,21 @@ impl Slam {
     }
 
     /// Search, then ICP; the result if it passes the gates.
-    fn register(&self, source: &[Point2], target: Vec<Point2>, guess: Pose2, search: &GuessSearch, gates: (f64, f64, f64)) -> Result<IcpResult, &'static str> {
+    fn register(
+        &self,
+        source: &[Point2],
+        target: Vec<Point2>,
+        guess: Pose2,
+        search: &GuessSearch,
+        gates: (f64, f64, f64),
+    ) -> Result<IcpResult, &'static str> {
         let grid = ConsensusGrid::new(&target, search.cell_m, search.consensus_distance_m).ok_or("target too large")?;
         let (start, _) = grid.search(source, &guess, search);
         let target = ScanTarget::new(target).ok_or("empty target")?;
         let r = self.icp.align(source, &target, start).ok_or("icp failed")?;
-        let d = start.between(&r.transform);
+        let d = guess.between(&r.transform);
         if d.translation().norm() > gates.0 || d.yaw.abs() > gates.1.to_radians() {
-            return Err("icp moved too far");
+            return Err("disagrees with the prediction");
         }
         if r.overlap < gates.2 {
             return Err("overlap too small");
@@ -377,12 +403,17 @@ impl Slam {
             return reject(self, "too few points");
         }
         let guess = self.values.at(j).between(&self.values.at(k));
-        let r = match self.register(&source, target, guess, &c.search, (c.max_translation_m, c.max_rotation_deg, c.min_overlap)) {
+        let r = match self.register(
+            &source,
+            target,
+            guess,
+            &c.search,
+            (c.max_translation_m, c.max_rotation_deg, c.min_overlap),
+        ) {
             Ok(r) => r,
             Err(why) => return reject(self, why),
         };
-        let floor = Mat3::from_diagonal(&Tangent::new(c.sigma_floor[0].powi(2), c.sigma_floor[1].powi(2), c.sigma_floor[2].powi(2)));
-        let covariance = r.information.try_inverse().unwrap_or(floor * 100.0) + floor;
+        let covariance = covariance_with_floor(&r.information, &c.sigma_floor);
         let candidate = LoopCandidate { source: k, target: j, measured: r.transform, covariance };
         self.window.retain(|(w, _)| k - w.source <= c.pcm_window);
         self.window.push((candidate, false));
@@ -404,7 +435,7 @@ impl Slam {
             }
             *done = true;
             if let Some(n) = NoiseModel::from_covariance(&cand.covariance) {
-                self.graph.add_between(cand.target, cand.source, cand.measured, n, RobustKernel::None);
+                self.graph.add_between(cand.target, cand.source, cand.measured, n, c.kernel);
                 self.links.push(Link::Loop { from: cand.target, to: cand.source });
                 self.stats.loops_accepted += 1;
                 added = true;
@@ -441,7 +472,10 @@ impl Slam {
     }
 }
 
-/// Heading difference helper for reports.
-pub fn yaw_error(a: &Pose2, b: &Pose2) -> f64 {
-    wrap_angle(a.yaw - b.yaw).abs()
+/// The covariance of an information matrix (degenerate directions stay wide), plus a floor.
+fn covariance_with_floor(information: &Mat3, floor: &[f64; 3]) -> Mat3 {
+    let f = Mat3::from_diagonal(&Tangent::new(floor[0].powi(2), floor[1].powi(2), floor[2].powi(2)));
+    // A tiny ridge keeps a fully degenerate direction invertible (1e4 m^2: unconstrained).
+    let ridge = Mat3::from_diagonal(&Tangent::new(1e-4, 1e-4, 1e-4));
+    (information + ridge).try_inverse().unwrap_or(f * 1e4) + f
 }

@@ -42,8 +42,12 @@ pub fn parse(text: &str, name: &str) -> Result<G2oGraph, G2oError> {
         let err = |message: String| G2oError::Parse { path: name.into(), line: n + 1, message };
         let mut it = line.split_whitespace();
         let Some(tag) = it.next() else { continue };
-        let nums: Vec<f64> = it.map(|t| t.parse::<f64>().map_err(|_| err(format!("{t:?} is not a number")))).collect::<Result<_, _>>()?;
-        let need = |k: usize| if nums.len() < k { Err(err(format!("{tag} needs {k} numbers, found {}", nums.len()))) } else { Ok(()) };
+        let nums: Vec<f64> = it
+            .map(|t| t.parse::<f64>().map_err(|_| err(format!("{t:?} is not a number"))))
+            .collect::<Result<_, _>>()?;
+        let need = |k: usize| {
+            if nums.len() < k { Err(err(format!("{tag} needs {k} numbers, found {}", nums.len()))) } else { Ok(()) }
+        };
         match tag {
             "VERTEX_SE2" | "VERTEX2" => {
                 need(4)?;
@@ -64,7 +68,8 @@ pub fn parse(text: &str, name: &str) -> Result<G2oGraph, G2oError> {
                 } else {
                     Mat3::new(i[0], i[1], i[4], i[1], i[2], i[5], i[4], i[5], i[3])
                 };
-                let noise = NoiseModel::from_information(&info).ok_or_else(|| err("information matrix is not positive definite".into()))?;
+                let noise = NoiseModel::from_information(&info)
+                    .ok_or_else(|| err("information matrix is not positive definite".into()))?;
                 edges.push((n + 1, nums[0] as i64, nums[1] as i64, Pose2::new(nums[2], nums[3], nums[4]), noise));
             }
             t if t.starts_with('#') => {}
@@ -75,7 +80,11 @@ pub fn parse(text: &str, name: &str) -> Result<G2oGraph, G2oError> {
     let mut graph = PoseGraph::new();
     for (line, a, b, z, noise) in edges {
         let key = |id: i64| {
-            keys.get(&id).copied().ok_or_else(|| G2oError::Parse { path: name.into(), line, message: format!("edge refers to unknown vertex {id}") })
+            keys.get(&id).copied().ok_or_else(|| G2oError::Parse {
+                path: name.into(),
+                line,
+                message: format!("edge refers to unknown vertex {id}"),
+            })
         };
         graph.add_between(key(a)?, key(b)?, z, noise, RobustKernel::None);
     }

@@ -23,6 +23,8 @@ pub struct IcpConfig {
     pub overlap_distance_m: f64,
     /// Floor of the per-point noise used for the information matrix, metres.
     pub point_sigma_floor_m: f64,
+    /// Share of the pairs counted as independent measurements in the information matrix.
+    pub information_scale: f64,
 }
 
 impl Default for IcpConfig {
@@ -35,20 +37,56 @@ impl Default for IcpConfig {
             epsilon_rotation: 1e-5,
             overlap_distance_m: 0.5,
             point_sigma_floor_m: 0.1,
+            information_scale: 0.3,
         }
     }
 }
 
-/// A point cloud prepared as a registration target.
+/// A point cloud prepared as a registration target: its k-d tree and, where the local shape
+/// is a line (a wall, a hull side), its unit normal.
 pub struct ScanTarget {
     pub points: Vec<Point2>,
     tree: ImmutableKdTree<f64, 2>,
+    normals: Vec<Option<Point2>>,
 }
+
+/// Radius of the neighbourhood that defines a target point's normal, metres.
+const NORMAL_RADIUS_M: f64 = 2.0;
 
 impl ScanTarget {
     pub fn new(points: Vec<Point2>) -> Option<Self> {
         let tree = kd_tree(&points)?;
-        Some(Self { points, tree })
+        let normals = points
+            .iter()
+            .map(|p| {
+                let near = tree
+                    .query(&[p.x, p.y])
+                    .within::<SquaredEuclidean<f64>>(NORMAL_RADIUS_M * NORMAL_RADIUS_M)
+                    .execute();
+                if near.len() < 3 {
+                    return None;
+                }
+                let pts: Vec<Point2> = near.iter().map(|n| points[n.item as usize]).collect();
+                let c = pts.iter().fold(Point2::default(), |a, q| a + *q).scale(1.0 / pts.len() as f64);
+                let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+                for q in &pts {
+                    let d = *q - c;
+                    sxx += d.x * d.x;
+                    sxy += d.x * d.y;
+                    syy += d.y * d.y;
+                }
+                // Principal direction of the scatter; linear when one eigenvalue dominates.
+                let half = 0.5 * (sxx - syy);
+                let root = (half * half + sxy * sxy).sqrt();
+                let (l1, l2) = (0.5 * (sxx + syy) + root, 0.5 * (sxx + syy) - root);
+                if l1 <= 0.0 || l2 > 0.3 * l1 {
+                    return None;
+                }
+                let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+                Some(Point2::new(-angle.sin(), angle.cos()))
+            })
+            .collect();
+        Some(Self { points, tree, normals })
     }
 
     /// Nearest target point and its squared distance.
@@ -145,16 +183,29 @@ impl Icp {
         if kept.len() < 3 {
             return None;
         }
-        let rmse = (kept.iter().map(|(p, q)| t.transform_point(*p).distance(*q).powi(2)).sum::<f64>() / kept.len() as f64).sqrt();
-        // Gauss-Newton information of point-to-point residuals r = T p - q.
+        let rmse = (kept.iter().map(|(p, q)| t.transform_point(*p).distance(*q).powi(2)).sum::<f64>()
+            / kept.len() as f64)
+            .sqrt();
+        // Information of the alignment: point-to-line residuals where the target is a line (so a
+        // wall constrains only across itself), point-to-point where it is not (pilings).
+        // d(T Exp(d) p)/d(d) = R [I | (-p.y, p.x)].
         let sigma2 = rmse.max(c.point_sigma_floor_m).powi(2);
+        let (s, co) = t.yaw.sin_cos();
+        let rot = nalgebra::Matrix2::new(co, -s, s, co);
         let mut info = Mat3::zeros();
-        for (p, _) in &kept {
-            // d(T Exp(d) p)/d(d) = R [I | (-p.y, p.x)]; R drops out of J^T J.
-            let j = nalgebra::Matrix2x3::new(1.0, 0.0, -p.y, 0.0, 1.0, p.x);
-            info += j.transpose() * j;
+        for (p, q) in &kept {
+            let j = rot * nalgebra::Matrix2x3::new(1.0, 0.0, -p.y, 0.0, 1.0, p.x);
+            let (qi, _) = target.nearest(*q);
+            info += match target.normals[qi] {
+                Some(n) => {
+                    let jn = nalgebra::RowVector2::new(n.x, n.y) * j;
+                    jn.transpose() * jn
+                }
+                None => j.transpose() * j,
+            };
         }
-        info /= sigma2;
+        // Neighbouring sonar returns are not independent: count them as fewer.
+        info *= c.information_scale / sigma2;
         Some(IcpResult {
             transform: t,
             rmse,
@@ -183,7 +234,14 @@ pub struct GuessSearch {
 
 impl Default for GuessSearch {
     fn default() -> Self {
-        Self { half_width_m: 1.0, half_angle_deg: 6.0, translation_steps: 9, rotation_steps: 9, cell_m: 0.1, consensus_distance_m: 0.5 }
+        Self {
+            half_width_m: 1.0,
+            half_angle_deg: 6.0,
+            translation_steps: 9,
+            rotation_steps: 9,
+            cell_m: 0.1,
+            consensus_distance_m: 0.5,
+        }
     }
 }
 
@@ -199,7 +257,8 @@ pub struct ConsensusGrid {
 
 impl ConsensusGrid {
     pub fn new(target: &[Point2], cell: f64, radius: f64) -> Option<Self> {
-        let (mut lo, mut hi) = (Point2::new(f64::INFINITY, f64::INFINITY), Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY));
+        let (mut lo, mut hi) =
+            (Point2::new(f64::INFINITY, f64::INFINITY), Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY));
         for p in target {
             lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
             hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
@@ -238,7 +297,11 @@ impl ConsensusGrid {
             .filter(|p| {
                 let q = t.transform_point(**p) - self.origin;
                 let (x, y) = ((q.x / self.cell).floor(), (q.y / self.cell).floor());
-                x >= 0.0 && y >= 0.0 && (x as usize) < self.width && (y as usize) < self.height && self.marked[y as usize * self.width + x as usize]
+                x >= 0.0
+                    && y >= 0.0
+                    && (x as usize) < self.width
+                    && (y as usize) < self.height
+                    && self.marked[y as usize * self.width + x as usize]
             })
             .count()
     }
@@ -252,7 +315,10 @@ impl ConsensusGrid {
             }
             (0..n).map(|i| -half + 2.0 * half * i as f64 / (n - 1) as f64).collect()
         };
-        let (xs, ths) = (steps(window.translation_steps, window.half_width_m), steps(window.rotation_steps, window.half_angle_deg.to_radians()));
+        let (xs, ths) = (
+            steps(window.translation_steps, window.half_width_m),
+            steps(window.rotation_steps, window.half_angle_deg.to_radians()),
+        );
         let mut best = (*predicted, self.consensus(source, predicted), 0.0);
         for &th in &ths {
             for &dx in &xs {

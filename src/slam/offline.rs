@@ -20,6 +20,8 @@ pub struct OfflineRun {
     pub slam: Slam,
     /// Ground truth from the recording (simulation only), NED.
     pub truth: Trajectory,
+    /// Dead reckoning after every DVL report.
+    pub dead_reckoning: Trajectory,
     pub warnings: Vec<String>,
     pub duration_s: f64,
     pub sonar_pings: u64,
@@ -37,8 +39,8 @@ impl OfflineRun {
         t
     }
 
-    /// Dead reckoning at the keyframe times.
-    pub fn dead_reckoning_trajectory(&self) -> Trajectory {
+    /// Dead reckoning at the keyframe times (the samples the SLAM estimate is scored on).
+    pub fn dead_reckoning_at_keyframes(&self) -> Trajectory {
         let mut t = Trajectory::default();
         for kf in &self.slam.keyframes {
             t.push(kf.time, kf.dead_reckoning);
@@ -62,6 +64,7 @@ pub fn run_recording(
     let mut oculus = Framer::new();
     let mut boot = BootClock::default();
     let mut truth = Trajectory::default();
+    let mut dead_reckoning = Trajectory::default();
     let mut warnings = Vec::new();
     let (mut first, mut last) = (None::<u64>, 0u64);
     let (mut pings, mut backwards, mut bad_pings) = (0u64, 0u64, 0u64);
@@ -95,6 +98,11 @@ pub fn run_recording(
                             }
                             last_dvl = Some(arrival);
                             slam.add_dvl(arrival, d.dt_s, [d.position_delta[0], d.position_delta[1]]);
+                            if let Some(p) = slam.dead_reckoning.pose_at(arrival)
+                                && dead_reckoning.stamps.last().is_none_or(|&t| arrival > t)
+                            {
+                                dead_reckoning.push(arrival, p);
+                            }
                         }
                         _ => {}
                     }
@@ -121,10 +129,10 @@ pub fn run_recording(
                 }
             }
             Stream::GroundTruth => {
-                if let Some(g) = GroundTruth::decode(&rec.payload) {
-                    if truth.stamps.last().is_none_or(|&t| arrival > t) {
-                        truth.push(arrival, Pose2::new(g.north, g.east, g.yaw));
-                    }
+                if let Some(g) = GroundTruth::decode(&rec.payload)
+                    && truth.stamps.last().is_none_or(|&t| arrival > t)
+                {
+                    truth.push(arrival, Pose2::new(g.north, g.east, g.yaw));
                 }
             }
             Stream::OculusStatus => {}
@@ -156,6 +164,7 @@ pub fn run_recording(
     Ok(OfflineRun {
         slam,
         truth,
+        dead_reckoning,
         warnings,
         duration_s: first.map_or(0.0, |f| (last - f) as f64 * 1e-9),
         sonar_pings: pings,

@@ -25,7 +25,10 @@ pub const CHI2_3DOF_99: f64 = 11.345;
 
 /// Whether two loop closures agree given the current pose estimates `poses`.
 pub fn consistent(a: &LoopCandidate, b: &LoopCandidate, poses: &[Pose2], bound: f64) -> bool {
-    let predicted_b = poses[b.target].between(&poses[a.target]).compose(&a.measured).compose(&poses[a.source].between(&poses[b.source]));
+    let predicted_b = poses[b.target]
+        .between(&poses[a.target])
+        .compose(&a.measured)
+        .compose(&poses[a.source].between(&poses[b.source]));
     let e = b.measured.local(&predicted_b);
     let cov = a.covariance + b.covariance;
     match cov.try_inverse() {
@@ -38,7 +41,15 @@ pub fn consistent(a: &LoopCandidate, b: &LoopCandidate, poses: &[Pose2], bound: 
 pub fn maximum_consistent_set(candidates: &[LoopCandidate], poses: &[Pose2], bound: f64) -> Vec<usize> {
     let n = candidates.len();
     let adj: Vec<Vec<bool>> = (0..n)
-        .map(|i| (0..n).map(|j| i != j && consistent(&candidates[i], &candidates[j], poses, bound) && consistent(&candidates[j], &candidates[i], poses, bound)).collect())
+        .map(|i| {
+            (0..n)
+                .map(|j| {
+                    i != j
+                        && consistent(&candidates[i], &candidates[j], poses, bound)
+                        && consistent(&candidates[j], &candidates[i], poses, bound)
+                })
+                .collect()
+        })
         .collect();
     let mut best = Vec::new();
     let mut current = Vec::new();
@@ -76,8 +87,9 @@ mod tests {
         }
         let cov = Mat3::from_diagonal(&nalgebra::Vector3::new(0.01, 0.01, 0.0004));
         let truth = |s: usize, t: usize| poses[t].between(&poses[s]);
-        let mut c: Vec<LoopCandidate> =
-            (0..4).map(|k| LoopCandidate { source: 10 + k, target: k, measured: truth(10 + k, k), covariance: cov }).collect();
+        let mut c: Vec<LoopCandidate> = (0..4)
+            .map(|k| LoopCandidate { source: 10 + k, target: k, measured: truth(10 + k, k), covariance: cov })
+            .collect();
         // The false one: keyframe 15 "matched" to keyframe 1 with a 3 m offset.
         c.insert(2, LoopCandidate { source: 15, target: 1, measured: Pose2::new(3.0, 0.3, 0.0), covariance: cov });
         let set = maximum_consistent_set(&c, &poses, CHI2_3DOF_99);

@@ -10,10 +10,10 @@
 //! pattern is unchanged: across iterations, and across solves while no factor or pose is added.
 
 use crate::geometry::{Mat3, Pose2, Tangent, right_jacobian_inverse};
+use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
 use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
 use faer::{Mat, Side};
-use faer::linalg::solvers::Solve;
 use thiserror::Error;
 
 pub type Key = usize;
@@ -308,13 +308,21 @@ impl PoseGraph {
         let dim = 3 * n;
         let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(dim, dim, &idx)
             .map_err(|e| GraphError::Sparse(format!("{e:?}")))?;
-        let llt = SymbolicLlt::try_new(symbolic.as_ref(), Side::Upper).map_err(|e| GraphError::Sparse(format!("{e:?}")))?;
+        let llt =
+            SymbolicLlt::try_new(symbolic.as_ref(), Side::Upper).map_err(|e| GraphError::Sparse(format!("{e:?}")))?;
         self.structure = Some(Structure { n_poses: n, n_factors: self.factors.len(), symbolic, argsort, llt });
         Ok(false)
     }
 
     /// Gauss-Newton system `H = J^T W J`, `g = J^T W e`, as values in the pattern's order.
-    fn normal_equations(&self, values: &Values, lambda: f64, diagonal_damping: bool, h_vals: &mut Vec<f64>, g: &mut [f64]) {
+    fn normal_equations(
+        &self,
+        values: &Values,
+        lambda: f64,
+        diagonal_damping: bool,
+        h_vals: &mut Vec<f64>,
+        g: &mut [f64],
+    ) {
         h_vals.clear();
         g.iter_mut().for_each(|x| *x = 0.0);
         let n = values.len();
@@ -342,7 +350,8 @@ impl PoseGraph {
                     let w = b.kernel.weight(we.norm_squared()).sqrt();
                     let (we, wj1, wj2) = (we * w, b.noise.sqrt_information * j1 * w, b.noise.sqrt_information * j2 * w);
                     let (h11, h22, h12) = (wj1.transpose() * wj1, wj2.transpose() * wj2, wj1.transpose() * wj2);
-                    let (a, c, hac) = if b.key1 <= b.key2 { (b.key1, b.key2, h12) } else { (b.key2, b.key1, h12.transpose()) };
+                    let (a, c, hac) =
+                        if b.key1 <= b.key2 { (b.key1, b.key2, h12) } else { (b.key2, b.key1, h12.transpose()) };
                     let (haa, hcc) = if b.key1 <= b.key2 { (h11, h22) } else { (h22, h11) };
                     block_values(&haa, true, h_vals);
                     block_values(&hcc, true, h_vals);
@@ -397,7 +406,8 @@ impl PoseGraph {
         let reused = self.ensure_structure(n)?;
         let mut values = initial.clone();
         let mut err = self.error(&values);
-        let mut report = OptimizeReport { initial_error: err, final_error: err, symbolic_reused: reused, iterations: 0 };
+        let mut report =
+            OptimizeReport { initial_error: err, final_error: err, symbolic_reused: reused, iterations: 0 };
         let mut lambda = params.initial_lambda;
         let mut h_vals = Vec::new();
         let mut g = vec![0.0; 3 * n];
@@ -460,11 +470,7 @@ impl PoseGraph {
             }
         }
         llt.solve_in_place(rhs.as_mut());
-        Ok(keys
-            .iter()
-            .enumerate()
-            .map(|(c, &k)| Mat3::from_fn(|i, j| rhs[(3 * k + i, 3 * c + j)]))
-            .collect())
+        Ok(keys.iter().enumerate().map(|(c, &k)| Mat3::from_fn(|i, j| rhs[(3 * k + i, 3 * c + j)])).collect())
     }
 }
 
@@ -494,7 +500,13 @@ mod tests {
             (Pose2::new(-4.0, 2.0, -1.0), Pose2::new(-4.0, 2.0, -1.0), Pose2::IDENTITY),
         ];
         for (x1, x2, z) in cases {
-            let b = BetweenFactor { key1: 0, key2: 1, measured: z, noise: NoiseModel::from_sigmas(1.0, 1.0, 1.0), kernel: RobustKernel::None };
+            let b = BetweenFactor {
+                key1: 0,
+                key2: 1,
+                measured: z,
+                noise: NoiseModel::from_sigmas(1.0, 1.0, 1.0),
+                kernel: RobustKernel::None,
+            };
             let (_, j1, j2) = b.linearize(&x1, &x2);
             let n1 = numeric_jacobian(|d| b.error(&x1.retract(d), &x2));
             let n2 = numeric_jacobian(|d| b.error(&x1, &x2.retract(d)));

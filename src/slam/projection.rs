@@ -56,7 +56,8 @@ impl Projector {
             .filter_map(|&(row, beam)| {
                 let r = img.range_of_row(row);
                 let b = *img.bearings.get(beam)?;
-                (r >= self.config.min_range_m).then(|| self.mounting.transform_point(Point2::new(r * b.cos(), r * b.sin())))
+                (r >= self.config.min_range_m)
+                    .then(|| self.mounting.transform_point(Point2::new(r * b.cos(), r * b.sin())))
             })
             .collect();
         let down = voxel_downsample(&raw, self.config.voxel_size_m);
@@ -88,7 +89,9 @@ pub fn remove_radius_outliers(points: &[Point2], radius: f64, min_neighbours: us
     let Some(tree) = kd_tree(points) else { return Vec::new() };
     points
         .iter()
-        .filter(|p| tree.query(&[p.x, p.y]).within::<SquaredEuclidean<f64>>(radius * radius).execute().len() > min_neighbours)
+        .filter(|p| {
+            tree.query(&[p.x, p.y]).within::<SquaredEuclidean<f64>>(radius * radius).execute().len() > min_neighbours
+        })
         .copied()
         .collect()
 }

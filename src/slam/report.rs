@@ -37,7 +37,9 @@ pub fn report(run: &OfflineRun, recording: &Path, wall_time_s: f64) -> SlamRepor
         stats: run.slam.stats.clone(),
         dead_reckoning_stats: run.slam.dead_reckoning.stats,
         warnings: run.warnings.clone(),
-        dead_reckoning_metrics: has_truth.then(|| evaluate(&run.dead_reckoning_trajectory(), &run.truth).ok()).flatten(),
+        dead_reckoning_metrics: has_truth
+            .then(|| evaluate(&run.dead_reckoning_at_keyframes(), &run.truth).ok())
+            .flatten(),
         slam_metrics: has_truth.then(|| evaluate(&run.keyframe_trajectory(), &run.truth).ok()).flatten(),
         wall_time_s,
     }
@@ -47,7 +49,7 @@ pub fn report(run: &OfflineRun, recording: &Path, wall_time_s: f64) -> SlamRepor
 pub fn write_outputs(run: &OfflineRun, config: &SlamConfig, report: &SlamReport, out: &Path) -> std::io::Result<()> {
     std::fs::create_dir_all(out)?;
     std::fs::write(out.join("keyframes.tum"), run.keyframe_trajectory().to_tum(0.0))?;
-    std::fs::write(out.join("dead_reckoning.tum"), run.dead_reckoning_trajectory().to_tum(0.0))?;
+    std::fs::write(out.join("dead_reckoning.tum"), run.dead_reckoning.to_tum(0.0))?;
     if !run.truth.is_empty() {
         std::fs::write(out.join("ground_truth.tum"), run.truth.to_tum(0.0))?;
     }
