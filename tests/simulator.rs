@@ -42,9 +42,12 @@ fn same_inputs_give_identical_bytes_and_another_seed_different_noise() {
     let c = short_mission(4);
     assert!(a.len() > 500);
     assert_eq!(a, b);
-    assert_eq!(a.len(), c.len(), "the schedule does not depend on the seed");
-    let differing = a.iter().zip(&c).filter(|(x, y)| x.bytes != y.bytes).count();
-    assert!(differing > a.len() / 3, "only {differing} of {} arrivals differ", a.len());
+    let fixed = |v: &[Arrival]| v.iter().filter(|x| x.stream != Stream::Mavlink).map(|x| x.t_ns).collect::<Vec<_>>();
+    assert_eq!(fixed(&a), fixed(&c), "pings, status and truth keep their schedule whatever the seed");
+    let pings =
+        |v: &[Arrival]| v.iter().filter(|x| x.stream == Stream::OculusTcp).map(|x| x.bytes.clone()).collect::<Vec<_>>();
+    let (pa, pc) = (pings(&a), pings(&c));
+    assert!(pa.iter().zip(&pc).all(|(x, y)| x != y), "every ping's speckle depends on the seed");
     // Ground truth does not depend on the noise seed.
     let truth = |v: &[Arrival]| {
         v.iter().filter(|x| x.stream == Stream::GroundTruth).map(|x| x.bytes.clone()).collect::<Vec<_>>()
@@ -146,13 +149,29 @@ fn sensor_noise_matches_the_configured_sigmas() {
         }
     }
     assert!(dvl_vx.len() > 9_000);
-    for (name, v, want) in
-        [("dvl vx", &dvl_vx, 0.1), ("dvl vy", &dvl_vy, 0.1), ("heading (deg)", &yaw, 1.0), ("depth", &depth, 0.01)]
-    {
+    for (name, v, want) in [("dvl vx", &dvl_vx, 0.1), ("dvl vy", &dvl_vy, 0.1), ("depth", &depth, 0.01)] {
         let (m, s) = sigma(v);
         assert!((s / want - 1.0).abs() < 0.05, "{name}: sigma {s} vs {want}");
         assert!(m.abs() < 4.0 * want / (v.len() as f64).sqrt(), "{name}: mean {m}");
     }
+    // Heading: a Gauss-Markov error (sigma 1 deg, 120 s) plus white noise (0.3 deg). The white
+    // part shows in differences of consecutive samples (at 25 Hz the slow part barely moves);
+    // the whole, over a run long enough for many correlation times.
+    let diffs: Vec<f64> = yaw.windows(2).map(|w| w[1] - w[0]).collect();
+    let (_, s_diff) = sigma(&diffs);
+    assert!((s_diff / (0.3 * 2f64.sqrt()) - 1.0).abs() < 0.05, "white heading part: {s_diff}");
+    let total = (1.0f64 + 0.3 * 0.3).sqrt();
+    let long =
+        sensor_samples(SensorModel { attitude_rate_hz: 1.0, imu_rate_hz: 1.0, dvl_rate_hz: 0.1, ..model }, 200_000.0);
+    let yaw_long: Vec<f64> = long
+        .iter()
+        .filter_map(|s| match s {
+            TelemetrySample::Attitude(a) => Some(oislam::geometry::wrap_angle(a.yaw - 0.5).to_degrees()),
+            _ => None,
+        })
+        .collect();
+    let (m, s) = sigma(&yaw_long);
+    assert!((s / total - 1.0).abs() < 0.08 && m.abs() < 0.15, "heading over 200,000 s: mean {m} sigma {s} vs {total}");
 }
 
 #[test]

@@ -27,8 +27,13 @@ pub struct SensorModel {
     /// DVL position on the vehicle (FRD, metres): its lever arm.
     pub dvl_offset_m: [f64; 3],
     pub attitude_rate_hz: f64,
-    /// White noise on the reported heading, degrees.
+    /// Slowly varying heading error (magnetic disturbances, soft iron near steel hulls):
+    /// a first-order Gauss-Markov process with this stationary sigma (degrees) and correlation
+    /// time (seconds). This is the part of the AHRS error that dead reckoning cannot average out.
     pub heading_sigma_deg: f64,
+    pub heading_correlation_s: f64,
+    /// White noise on top of it, degrees.
+    pub heading_white_sigma_deg: f64,
     /// White noise on roll and pitch, degrees.
     pub tilt_sigma_deg: f64,
     pub imu_rate_hz: f64,
@@ -56,6 +61,8 @@ impl Default for SensorModel {
             dvl_offset_m: [-0.1, 0.0, 0.2],
             attitude_rate_hz: 25.0,
             heading_sigma_deg: 1.0,
+            heading_correlation_s: 120.0,
+            heading_white_sigma_deg: 0.3,
             tilt_sigma_deg: 0.2,
             imu_rate_hz: 25.0,
             gyro_sigma: 0.003,
@@ -79,6 +86,8 @@ pub struct Sensors {
     next: [f64; 6],
     last_dvl: Option<f64>,
     dropout_until: f64,
+    /// Current value of the correlated heading error, radians, and when it was last advanced.
+    heading_error: Option<(f64, f64)>,
     /// Mission time to autopilot boot time.
     boot_offset: f64,
     unix_epoch_us: u64,
@@ -97,6 +106,7 @@ impl Sensors {
             next: [0.0; 6],
             last_dvl: None,
             dropout_until: -1.0,
+            heading_error: None,
             boot_offset,
             unix_epoch_us,
         }
@@ -122,8 +132,9 @@ impl Sensors {
                 }),
                 2 => {
                     let tilt = m.tilt_sigma_deg.to_radians();
-                    let yaw =
-                        s.pose.yaw + self.heading_offset + m.heading_sigma_deg.to_radians() * gauss(&mut self.rng);
+                    let bias = self.heading_error(t);
+                    let white = m.heading_white_sigma_deg.to_radians() * gauss(&mut self.rng);
+                    let yaw = s.pose.yaw + self.heading_offset + bias + white;
                     Some(TelemetrySample::Attitude(AttitudeSample {
                         time_boot_s: boot,
                         roll: tilt * gauss(&mut self.rng),
@@ -159,6 +170,21 @@ impl Sensors {
             };
             out.extend(sample);
         }
+    }
+
+    /// Advances the Gauss-Markov heading error to `t` (exact discretisation) and returns it.
+    fn heading_error(&mut self, t: f64) -> f64 {
+        let sigma = self.model.heading_sigma_deg.to_radians();
+        let tau = self.model.heading_correlation_s.max(1e-3);
+        let next = match self.heading_error {
+            None => sigma * gauss(&mut self.rng),
+            Some((e, last)) => {
+                let phi = (-(t - last).max(0.0) / tau).exp();
+                phi * e + sigma * (1.0 - phi * phi).sqrt() * gauss(&mut self.rng)
+            }
+        };
+        self.heading_error = Some((next, t));
+        next
     }
 
     fn dvl(&mut self, s: &VehicleState, seafloor_depth: f64, boot: f64) -> Option<TelemetrySample> {

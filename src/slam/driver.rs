@@ -134,13 +134,15 @@ pub struct NoiseConfig {
     pub prior_sigmas: [f64; 3],
     /// Dead-reckoning factor between keyframes when SSM fails.
     pub odometry_sigmas: [f64; 3],
-    /// The AHRS heading at each keyframe as a unary factor, degrees (0: none).
+    /// The AHRS heading at each keyframe as a unary factor, degrees (0: none). Wider than the
+    /// compass's own sigma: its error is slow (magnetic disturbances), so successive keyframes
+    /// do not bring independent information.
     pub heading_sigma_deg: f64,
 }
 
 impl Default for NoiseConfig {
     fn default() -> Self {
-        Self { prior_sigmas: [0.1, 0.1, 0.01], odometry_sigmas: [0.2, 0.2, 0.02], heading_sigma_deg: 1.0 }
+        Self { prior_sigmas: [0.1, 0.1, 0.01], odometry_sigmas: [0.2, 0.2, 0.02], heading_sigma_deg: 3.0 }
     }
 }
 

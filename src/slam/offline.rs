@@ -49,8 +49,151 @@ impl OfflineRun {
     }
 }
 
-/// Speed of light in copper is not the limit: 100 Mbit/s Ethernet is.
+/// 100 Mbit/s Ethernet between the sonar and the companion.
 const ETHERNET_S_PER_BYTE: f64 = 8.0 / 100e6;
+
+/// Feeds what the companion received, record by record, into SLAM: the one path from bytes to
+/// the driver, shared by recordings and by in-process missions.
+pub struct Feeder {
+    pub slam: Slam,
+    mavlink: MavlinkFramer,
+    oculus: Framer,
+    boot: BootClock,
+    truth: Trajectory,
+    dead_reckoning: Trajectory,
+    first: Option<u64>,
+    last: u64,
+    pings: u64,
+    backwards: u64,
+    bad_pings: u64,
+    last_dvl: Option<f64>,
+    longest_dvl_gap: f64,
+}
+
+impl Feeder {
+    pub fn new(config: SlamConfig, clock: Box<dyn StageClock>) -> Self {
+        Self {
+            slam: Slam::new(config, clock),
+            mavlink: MavlinkFramer::new(),
+            oculus: Framer::new(),
+            boot: BootClock::default(),
+            truth: Trajectory::default(),
+            dead_reckoning: Trajectory::default(),
+            first: None,
+            last: 0,
+            pings: 0,
+            backwards: 0,
+            bad_pings: 0,
+            last_dvl: None,
+            longest_dvl_gap: 0.0,
+        }
+    }
+
+    /// One record: bytes of `stream` that arrived at `t_ns`. Returns the keyframes it made.
+    pub fn feed(&mut self, stream: Stream, t_ns: u64, payload: &[u8]) -> Vec<usize> {
+        let mut made = Vec::new();
+        if t_ns < self.last {
+            self.backwards += 1;
+        }
+        self.first.get_or_insert(t_ns);
+        self.last = self.last.max(t_ns);
+        let arrival = t_ns as f64 * 1e-9;
+        match stream {
+            Stream::Mavlink => {
+                self.mavlink.push(payload);
+                while let Some((_, m)) = self.mavlink.next_message() {
+                    match sample_of(&m) {
+                        Some(TelemetrySample::Attitude(a)) => {
+                            let t = self.boot.to_monotonic(a.time_boot_s, arrival);
+                            self.slam.add_attitude(t, a.yaw, a.yaw_rate)
+                        }
+                        Some(TelemetrySample::Dvl(d)) => {
+                            if let Some(l) = self.last_dvl {
+                                self.longest_dvl_gap = self.longest_dvl_gap.max(arrival - l);
+                            }
+                            self.last_dvl = Some(arrival);
+                            self.slam.add_dvl(arrival, d.dt_s, [d.position_delta[0], d.position_delta[1]]);
+                            if let Some(p) = self.slam.dead_reckoning.pose_at(arrival)
+                                && self.dead_reckoning.stamps.last().is_none_or(|&t| arrival > t)
+                            {
+                                self.dead_reckoning.push(arrival, p);
+                            }
+                        }
+                        _ => {}
+                    }
+                }
+            }
+            Stream::OculusTcp => {
+                self.oculus.push(payload);
+                loop {
+                    match self.oculus.next_frame() {
+                        Ok(Some(frame)) => match Message::decode(&frame) {
+                            Ok(Message::SimplePing(p)) => {
+                                self.pings += 1;
+                                let img = PolarImage::from(&*p);
+                                let c = if p.speed_of_sound_used > 0.0 { p.speed_of_sound_used } else { 1500.0 };
+                                let t = arrival - 2.0 * img.max_range() / c - frame.len() as f64 * ETHERNET_S_PER_BYTE;
+                                made.extend(self.slam.add_ping(t, &img));
+                            }
+                            Ok(_) => {}
+                            Err(_) => self.bad_pings += 1,
+                        },
+                        Ok(None) => break,
+                        Err(_) => self.bad_pings += 1,
+                    }
+                }
+            }
+            Stream::GroundTruth => {
+                if let Some(g) = GroundTruth::decode(payload)
+                    && self.truth.stamps.last().is_none_or(|&t| arrival > t)
+                {
+                    self.truth.push(arrival, Pose2::new(g.north, g.east, g.yaw));
+                }
+            }
+            Stream::OculusStatus => {}
+        }
+        made
+    }
+
+    /// Ends the run: the warnings a person should read, and everything produced.
+    pub fn finish(self, mut warnings: Vec<String>) -> OfflineRun {
+        if self.pings == 0 {
+            warnings.push("the recording holds no sonar pings: the result is dead reckoning only".into());
+        }
+        if self.bad_pings > 0 {
+            warnings.push(format!("{} damaged sonar messages were skipped", self.bad_pings));
+        }
+        if self.backwards > 0 {
+            warnings.push(format!(
+                "{} records went back in time; their samples were ordered out by the stages",
+                self.backwards
+            ));
+        }
+        if self.longest_dvl_gap > 5.0 {
+            warnings.push(format!(
+                "the DVL was silent for up to {:.1} s; dead reckoning bridged the gap",
+                self.longest_dvl_gap
+            ));
+        }
+        let dr = self.slam.dead_reckoning.stats;
+        if dr.rejected_non_finite + dr.rejected_out_of_order > 0 {
+            warnings.push(format!(
+                "dead reckoning dropped {} non-finite and {} out-of-order samples",
+                dr.rejected_non_finite, dr.rejected_out_of_order
+            ));
+        }
+        OfflineRun {
+            duration_s: self.first.map_or(0.0, |f| (self.last - f) as f64 * 1e-9),
+            sonar_pings: self.pings,
+            mavlink_frames: self.mavlink.frames,
+            mavlink_skipped_bytes: self.mavlink.skipped_bytes,
+            slam: self.slam,
+            truth: self.truth,
+            dead_reckoning: self.dead_reckoning,
+            warnings,
+        }
+    }
+}
 
 pub fn run_recording(
     path: &Path,
@@ -59,116 +202,22 @@ pub fn run_recording(
     mut progress: impl FnMut(u64),
 ) -> Result<OfflineRun, RecordError> {
     let mut reader = RecordReader::open(path)?;
-    let mut slam = Slam::new(config, clock);
-    let mut mavlink = MavlinkFramer::new();
-    let mut oculus = Framer::new();
-    let mut boot = BootClock::default();
-    let mut truth = Trajectory::default();
-    let mut dead_reckoning = Trajectory::default();
+    let mut feeder = Feeder::new(config, clock);
     let mut warnings = Vec::new();
-    let (mut first, mut last) = (None::<u64>, 0u64);
-    let (mut pings, mut backwards, mut bad_pings) = (0u64, 0u64, 0u64);
-    let mut last_dvl: Option<f64> = None;
-    let mut longest_dvl_gap = 0.0f64;
     for rec in reader.by_ref() {
-        let rec = match rec {
-            Ok(r) => r,
+        match rec {
+            Ok(r) => {
+                feeder.feed(r.stream, r.t_ns, &r.payload);
+                progress(r.offset);
+            }
             Err(e) => {
                 warnings.push(format!("stopped reading: {e}"));
                 break;
             }
-        };
-        if rec.t_ns < last {
-            backwards += 1;
         }
-        first.get_or_insert(rec.t_ns);
-        last = last.max(rec.t_ns);
-        let arrival = rec.t_ns as f64 * 1e-9;
-        match rec.stream {
-            Stream::Mavlink => {
-                mavlink.push(&rec.payload);
-                while let Some((_, m)) = mavlink.next_message() {
-                    match sample_of(&m) {
-                        Some(TelemetrySample::Attitude(a)) => {
-                            slam.add_attitude(boot.to_monotonic(a.time_boot_s, arrival), a.yaw, a.yaw_rate)
-                        }
-                        Some(TelemetrySample::Dvl(d)) => {
-                            if let Some(l) = last_dvl {
-                                longest_dvl_gap = longest_dvl_gap.max(arrival - l);
-                            }
-                            last_dvl = Some(arrival);
-                            slam.add_dvl(arrival, d.dt_s, [d.position_delta[0], d.position_delta[1]]);
-                            if let Some(p) = slam.dead_reckoning.pose_at(arrival)
-                                && dead_reckoning.stamps.last().is_none_or(|&t| arrival > t)
-                            {
-                                dead_reckoning.push(arrival, p);
-                            }
-                        }
-                        _ => {}
-                    }
-                }
-            }
-            Stream::OculusTcp => {
-                oculus.push(&rec.payload);
-                loop {
-                    match oculus.next_frame() {
-                        Ok(Some(frame)) => match Message::decode(&frame) {
-                            Ok(Message::SimplePing(p)) => {
-                                pings += 1;
-                                let img = PolarImage::from(&*p);
-                                let c = if p.speed_of_sound_used > 0.0 { p.speed_of_sound_used } else { 1500.0 };
-                                let t = arrival - 2.0 * img.max_range() / c - frame.len() as f64 * ETHERNET_S_PER_BYTE;
-                                slam.add_ping(t, &img);
-                            }
-                            Ok(_) => {}
-                            Err(_) => bad_pings += 1,
-                        },
-                        Ok(None) => break,
-                        Err(_) => bad_pings += 1,
-                    }
-                }
-            }
-            Stream::GroundTruth => {
-                if let Some(g) = GroundTruth::decode(&rec.payload)
-                    && truth.stamps.last().is_none_or(|&t| arrival > t)
-                {
-                    truth.push(arrival, Pose2::new(g.north, g.east, g.yaw));
-                }
-            }
-            Stream::OculusStatus => {}
-        }
-        progress(rec.offset);
     }
     if let Some(off) = reader.truncated_tail {
         warnings.push(format!("the recording is cut off at byte {off}; everything before it was used"));
     }
-    if pings == 0 {
-        warnings.push("the recording holds no sonar pings: the result is dead reckoning only".into());
-    }
-    if bad_pings > 0 {
-        warnings.push(format!("{bad_pings} damaged sonar messages were skipped"));
-    }
-    if backwards > 0 {
-        warnings.push(format!("{backwards} records went back in time; their samples were ordered out by the stages"));
-    }
-    if longest_dvl_gap > 5.0 {
-        warnings.push(format!("the DVL was silent for up to {longest_dvl_gap:.1} s; dead reckoning bridged the gap"));
-    }
-    let dr = slam.dead_reckoning.stats;
-    if dr.rejected_non_finite + dr.rejected_out_of_order > 0 {
-        warnings.push(format!(
-            "dead reckoning dropped {} non-finite and {} out-of-order samples",
-            dr.rejected_non_finite, dr.rejected_out_of_order
-        ));
-    }
-    Ok(OfflineRun {
-        slam,
-        truth,
-        dead_reckoning,
-        warnings,
-        duration_s: first.map_or(0.0, |f| (last - f) as f64 * 1e-9),
-        sonar_pings: pings,
-        mavlink_frames: mavlink.frames,
-        mavlink_skipped_bytes: mavlink.skipped_bytes,
-    })
+    Ok(feeder.finish(warnings))
 }

@@ -22,6 +22,13 @@ pub struct ProjectionConfig {
     pub outlier_radius_m: f64,
     /// Neighbours (other points) needed within the radius to keep a point.
     pub outlier_min_neighbours: usize,
+    /// Keep only the leading edge of each run of detections along a beam. A wall or hull
+    /// returns over a band of slant ranges (its parts at other depths); the leading edge is the
+    /// part level with the sonar, whose slant range is its horizontal range, so this removes
+    /// the range bias of putting the whole band in the plane.
+    pub leading_edges_only: bool,
+    /// Detections closer than this behind a kept one belong to its run, metres.
+    pub edge_gap_m: f64,
 }
 
 impl Default for ProjectionConfig {
@@ -34,6 +41,8 @@ impl Default for ProjectionConfig {
             voxel_size_m: 0.5,
             outlier_radius_m: 1.0,
             outlier_min_neighbours: 2,
+            leading_edges_only: true,
+            edge_gap_m: 1.0,
         }
     }
 }
@@ -51,6 +60,14 @@ impl Projector {
 
     /// Detections of `img` as points in the vehicle frame, down-sampled and filtered.
     pub fn project(&self, img: &PolarImage, detections: &[(usize, usize)]) -> Vec<Point2> {
+        let edges;
+        let detections = if self.config.leading_edges_only {
+            edges =
+                leading_edges(detections, img.n_beams, (self.config.edge_gap_m / img.range_resolution).ceil() as usize);
+            &edges[..]
+        } else {
+            detections
+        };
         let raw: Vec<Point2> = detections
             .iter()
             .filter_map(|&(row, beam)| {
@@ -63,6 +80,20 @@ impl Projector {
         let down = voxel_downsample(&raw, self.config.voxel_size_m);
         remove_radius_outliers(&down, self.config.outlier_radius_m, self.config.outlier_min_neighbours)
     }
+}
+
+/// The first detection of each run along every beam; `detections` in row-major order.
+pub fn leading_edges(detections: &[(usize, usize)], n_beams: usize, gap_rows: usize) -> Vec<(usize, usize)> {
+    let mut last: Vec<Option<usize>> = vec![None; n_beams];
+    let mut out = Vec::new();
+    for &(row, beam) in detections {
+        let Some(slot) = last.get_mut(beam) else { continue };
+        if slot.is_none_or(|r| row > r + gap_rows) {
+            out.push((row, beam));
+        }
+        *slot = Some(row);
+    }
+    out
 }
 
 /// One point per occupied voxel: the centroid of its points. Deterministic order (by voxel).
