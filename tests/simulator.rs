@@ -18,17 +18,7 @@ use rand_chacha::ChaCha8Rng;
 /// A 25 m leg in the open water of `val-marina`, with a 256-beam sonar to keep tests quick.
 fn short_mission(seed: u64) -> Vec<Arrival> {
     let world = builtin_world("val-marina").unwrap();
-    let trajectory = Trajectory {
-        format: "oislam-trajectory".into(),
-        version: 1,
-        name: "short".into(),
-        world: None,
-        depth_m: 2.0,
-        speed_mps: 1.0,
-        loops: 1,
-        closed: false,
-        waypoints: vec![Point2::new(47.0, 46.0), Point2::new(47.0, 21.0)],
-    };
+    let trajectory = Trajectory::through("short", 2.0, 1.0, vec![Point2::new(47.0, 46.0), Point2::new(47.0, 21.0)]);
     let config = MissionConfig { seed, sonar_beams: 256, ..MissionConfig::default() };
     let mut out = Vec::new();
     run_mission(&world, &trajectory, &config, |a| out.push(a), |_| {});

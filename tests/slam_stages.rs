@@ -61,23 +61,18 @@ fn icp_recovers_known_transforms_between_simulated_scans() {
 
 fn short_mission(seed: u64) -> Vec<Arrival> {
     let world = builtin_world("val-marina").unwrap();
-    let trajectory = Trajectory {
-        format: "oislam-trajectory".into(),
-        version: 1,
-        name: "channel".into(),
-        world: None,
-        depth_m: 2.0,
-        speed_mps: 0.8,
-        loops: 1,
-        closed: false,
-        waypoints: vec![
+    let trajectory = Trajectory::through(
+        "channel",
+        2.0,
+        0.8,
+        vec![
             Point2::new(30.0, 52.0),
             Point2::new(47.0, 46.0),
             Point2::new(47.0, 16.0),
             Point2::new(51.0, 16.0),
             Point2::new(51.0, 46.0),
         ],
-    };
+    );
     let config = MissionConfig { seed, sonar_beams: 256, ..MissionConfig::default() };
     let mut out = Vec::new();
     run_mission(&world, &trajectory, &config, |a| out.push(a), |_| {});
@@ -131,6 +126,14 @@ fn the_baseline_is_deterministic_and_beats_dead_reckoning_up_a_channel() {
     assert_eq!(a.slam.values, b.slam.values);
     assert!(a.slam.keyframes.len() > 20);
     assert!(a.slam.stats.ssm_accepted > 5, "{:?}", a.slam.stats);
+    // The estimate between keyframes (last keyframe plus dead reckoning since) and the newest
+    // keyframe's marginal covariance, as the runtime will send them to the autopilot.
+    let mut a = a;
+    let last = a.slam.keyframes.last().unwrap().time;
+    let now = a.slam.estimate_at(last + 1.0).unwrap();
+    assert!(now.translation().distance(a.slam.values.at(a.slam.keyframes.len() - 1).translation()) < 2.0);
+    let cov = a.slam.latest_covariance().unwrap();
+    assert!(cov[(0, 0)] > 0.0 && cov[(1, 1)] > 0.0 && cov[(2, 2)] > 0.0 && cov.iter().all(|v| v.is_finite()), "{cov}");
     let dr = oislam::eval::metrics::evaluate(&a.dead_reckoning_at_keyframes(), &a.truth).unwrap();
     let slam = oislam::eval::metrics::evaluate(&a.keyframe_trajectory(), &a.truth).unwrap();
     assert!(slam.position_mae_m < 1.0 && dr.position_mae_m < 2.0, "dr {dr:?} slam {slam:?}");

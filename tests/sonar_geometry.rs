@@ -40,12 +40,7 @@ fn structure(id: &str, above: Vec<Shape>, under: Vec<Shape>, draft: Option<f64>)
 }
 
 fn rect(x0: f64, y0: f64, x1: f64, y1: f64) -> Shape {
-    Shape::Polygon(Polygon::new(vec![
-        Point2::new(x0, y0),
-        Point2::new(x1, y0),
-        Point2::new(x1, y1),
-        Point2::new(x0, y1),
-    ]))
+    Shape::Polygon(Polygon::from_corners(x0, y0, x1, y1))
 }
 
 fn ping(w: &World, pose: Pose2, beams_512: bool) -> PolarImage {

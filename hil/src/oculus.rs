@@ -94,11 +94,6 @@ impl SonarEmulator {
         }
     }
 
-    /// The vehicle's true pose now.
-    pub fn true_pose(&self) -> Pose2 {
-        self.vehicle.state.pose
-    }
-
     fn ping_bytes(&mut self, fire: &FireConfig, layout: Layout) -> Vec<u8> {
         let s = self.vehicle.state;
         let geometry = PingGeometry {

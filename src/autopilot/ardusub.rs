@@ -12,8 +12,6 @@ pub const AUTOPILOT_SYSID: u8 = 1;
 pub const AUTOPILOT_COMPID: u8 = 1;
 pub const DVL_SYSID: u8 = 255;
 pub const DVL_COMPID: u8 = 0;
-/// The companion's own identity: the vehicle's system, VISUAL_INERTIAL_ODOMETRY component.
-pub const COMPANION_SYSID: u8 = 1;
 
 const G: f64 = 9.80665;
 

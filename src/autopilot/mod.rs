@@ -5,5 +5,5 @@ mod ardusub;
 pub mod intake;
 mod samples;
 
-pub use ardusub::{COMPANION_SYSID, DVL_COMPID, DVL_SYSID, MavlinkEncoder};
+pub use ardusub::{DVL_COMPID, DVL_SYSID, MavlinkEncoder};
 pub use samples::{AttitudeSample, DvlSample, ImuSample, PressureSample, TelemetrySample};

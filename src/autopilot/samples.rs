@@ -52,15 +52,3 @@ pub enum TelemetrySample {
     Pressure(PressureSample),
     Dvl(DvlSample),
 }
-
-impl TelemetrySample {
-    pub fn time_boot_s(&self) -> f64 {
-        match *self {
-            TelemetrySample::Heartbeat { time_boot_s } | TelemetrySample::SystemTime { time_boot_s, .. } => time_boot_s,
-            TelemetrySample::Attitude(a) => a.time_boot_s,
-            TelemetrySample::Imu(i) => i.time_boot_s,
-            TelemetrySample::Pressure(p) => p.time_boot_s,
-            TelemetrySample::Dvl(d) => d.time_boot_s,
-        }
-    }
-}

@@ -45,6 +45,11 @@ impl Polygon {
         Self::new(corners.iter().map(|&(x, y)| Point2::new(x, y).rotate(angle) + center).collect())
     }
 
+    /// The axis-aligned rectangle with corners `(x0, y0)` and `(x1, y1)`.
+    pub fn from_corners(x0: f64, y0: f64, x1: f64, y1: f64) -> Self {
+        Self::new(vec![Point2::new(x0, y0), Point2::new(x1, y0), Point2::new(x1, y1), Point2::new(x0, y1)])
+    }
+
     /// Signed area (positive for counter-clockwise vertices in x-y axes).
     pub fn signed_area(&self) -> f64 {
         self.edges().map(|s| s.a.cross(s.b)).sum::<f64>() / 2.0

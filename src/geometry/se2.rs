@@ -107,9 +107,6 @@ impl Pose2 {
     pub fn transform_point(&self, p: Point2) -> Point2 {
         p.rotate(self.yaw) + self.translation()
     }
-    pub fn inverse_transform_point(&self, p: Point2) -> Point2 {
-        (p - self.translation()).rotate(-self.yaw)
-    }
     pub fn is_finite(&self) -> bool {
         self.x.is_finite() && self.y.is_finite() && self.yaw.is_finite()
     }

@@ -55,8 +55,4 @@ impl<W: Write> RecordWriter<W> {
     pub fn flush(&mut self) -> Result<(), RecordError> {
         self.out.flush().map_err(io(&self.path))
     }
-
-    pub fn into_inner(self) -> W {
-        self.out
-    }
 }

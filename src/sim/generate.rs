@@ -24,12 +24,7 @@ struct Builder {
 }
 
 fn rect(x0: f64, y0: f64, x1: f64, y1: f64) -> Shape {
-    Shape::Polygon(Polygon::new(vec![
-        Point2::new(x0, y0),
-        Point2::new(x1, y0),
-        Point2::new(x1, y1),
-        Point2::new(x0, y1),
-    ]))
+    Shape::Polygon(Polygon::from_corners(x0, y0, x1, y1))
 }
 
 fn circle(x: f64, y: f64, r: f64) -> Shape {

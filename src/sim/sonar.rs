@@ -250,10 +250,6 @@ impl SonarSynthesizer {
         Self { model, fire, device, range, res, n_rows, bearings, lobes, row_gain, ln_exponential, output_lut }
     }
 
-    pub fn bearings(&self) -> &[f64] {
-        &self.bearings
-    }
-
     /// Synthesises one ping at `geometry`; `rng` supplies the speckle and noise.
     pub fn synthesize<R: Rng>(&self, scene: &AcousticScene, geometry: &PingGeometry, rng: &mut R) -> PolarImage {
         let model = &self.model;

@@ -58,15 +58,20 @@ fn one() -> u32 {
 
 impl Trajectory {
     fn new(name: &str, world: &str, depth: f64, speed: f64, loops: u32, closed: bool, waypoints: Vec<Point2>) -> Self {
+        Self { world: Some(world.into()), loops, closed, ..Self::through(name, depth, speed, waypoints) }
+    }
+
+    /// An open path through `waypoints`, flown once, for any world.
+    pub fn through(name: &str, depth: f64, speed: f64, waypoints: Vec<Point2>) -> Self {
         Self {
             format: "oislam-trajectory".into(),
             version: 1,
             name: name.into(),
-            world: Some(world.into()),
+            world: None,
             depth_m: depth,
             speed_mps: speed,
-            loops,
-            closed,
+            loops: 1,
+            closed: false,
             waypoints,
         }
     }

@@ -88,10 +88,6 @@ impl Cfar {
         Self { config, tau: soca_threshold(config.false_alarm_probability.clamp(1e-12, 0.999), n) }
     }
 
-    pub fn threshold_factor(&self) -> f64 {
-        self.tau
-    }
-
     /// Detections as (row, beam), in row-major order.
     pub fn detect(&self, img: &PolarImage) -> Vec<(usize, usize)> {
         let (rows, beams) = (img.n_ranges, img.n_beams);

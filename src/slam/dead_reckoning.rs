@@ -121,10 +121,6 @@ impl DeadReckoning {
         self.pose
     }
 
-    pub fn latest_time(&self) -> Option<f64> {
-        self.last_dvl_t
-    }
-
     /// The dead-reckoned pose at `t`: interpolated between reports, extrapolated from the last
     /// one with the current heading. `None` before the first report.
     pub fn pose_at(&self, t: f64) -> Option<Pose2> {

@@ -232,10 +232,6 @@ impl Slam {
         }
     }
 
-    pub fn config(&self) -> &SlamConfig {
-        &self.config
-    }
-
     fn timed<T>(&mut self, stage: &str, f: impl FnOnce(&mut Self) -> T) -> T {
         let t0 = self.clock.now_s();
         let out = f(self);

@@ -147,10 +147,6 @@ impl Icp {
         Self { config }
     }
 
-    pub fn config(&self) -> &IcpConfig {
-        &self.config
-    }
-
     /// Aligns `source` to `target` starting from `guess`. `None` when too few points match.
     pub fn align(&self, source: &[Point2], target: &ScanTarget, guess: Pose2) -> Option<IcpResult> {
         let c = &self.config;
