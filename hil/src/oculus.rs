@@ -4,7 +4,6 @@
 //! last configuration kept across client reconnects (as the real sonar keeps it across power
 //! cycles).
 
-use oislam::geometry::Pose2;
 use oislam::sim::mission::{MissionConfig, ping_message, status_message};
 use oislam::sim::sonar::{AcousticScene, PingGeometry, SonarSynthesizer, speed_of_sound};
 use oislam::sim::vehicle::{Vehicle, VehicleLimits};
