@@ -20,11 +20,14 @@ pub struct KeyframeConfig {
     pub translation_m: f64,
     pub rotation_deg: f64,
     pub min_interval_s: f64,
+    /// A keyframe's cloud gathers the detections of this many pings (the keyframe's and the
+    /// ones before it), placed by dead reckoning: one ping sees too little of a sparse harbour.
+    pub aggregate_pings: usize,
 }
 
 impl Default for KeyframeConfig {
     fn default() -> Self {
-        Self { translation_m: 2.0, rotation_deg: 30.0, min_interval_s: 1.0 }
+        Self { translation_m: 2.0, rotation_deg: 30.0, min_interval_s: 1.0, aggregate_pings: 10 }
     }
 }
 
@@ -107,7 +110,7 @@ impl Default for NssmConfig {
             min_overlap: 0.65,
             pcm_window: 5,
             min_pcm: 3,
-            sigma_floor: [0.1, 0.1, 0.01],
+            sigma_floor: [0.25, 0.25, 0.01],
             kernel: RobustKernel::Cauchy { k: 1.0 },
         }
     }
@@ -200,6 +203,8 @@ pub struct Slam {
     icp: Icp,
     pub dead_reckoning: DeadReckoning,
     pub keyframes: Vec<Keyframe>,
+    /// Recent pings' detections (vehicle frame) with their dead-reckoned poses.
+    recent: std::collections::VecDeque<(Pose2, Vec<Point2>)>,
     graph: PoseGraph,
     pub values: Values,
     window: Vec<(LoopCandidate, bool)>,
@@ -221,6 +226,7 @@ impl Slam {
             icp: Icp::new(config.icp),
             dead_reckoning: DeadReckoning::new(config.dead_reckoning),
             keyframes: Vec::new(),
+            recent: std::collections::VecDeque::new(),
             graph: PoseGraph::new(),
             values: Values::default(),
             window: Vec::new(),
@@ -264,6 +270,12 @@ impl Slam {
             self.stats.pings_without_dead_reckoning += 1;
             return None;
         };
+        let detections = self.timed("cfar", |s| s.cfar.detect(img));
+        let raw = self.timed("projection", |s| s.projector.points(img, &detections));
+        self.recent.push_back((dr, raw));
+        while self.recent.len() > self.config.keyframe.aggregate_pings.max(1) {
+            self.recent.pop_front();
+        }
         if let Some(last) = self.keyframes.last() {
             let d = last.dead_reckoning.between(&dr);
             let moved = d.translation().norm() >= self.config.keyframe.translation_m
@@ -272,8 +284,16 @@ impl Slam {
                 return None;
             }
         }
-        let detections = self.timed("cfar", |s| s.cfar.detect(img));
-        let points = self.timed("projection", |s| s.projector.project(img, &detections));
+        let inv = dr.inverse();
+        let gathered: Vec<Point2> = self
+            .recent
+            .iter()
+            .flat_map(|(pose, pts)| {
+                let t = inv.compose(pose);
+                pts.iter().map(move |p| t.transform_point(*p))
+            })
+            .collect();
+        let points = self.timed("projection", |s| s.projector.filter(&gathered));
         let k = self.keyframes.len();
         self.keyframes.push(Keyframe { time: t, dead_reckoning: dr, points });
         self.stats.keyframes += 1;

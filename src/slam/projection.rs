@@ -60,6 +60,17 @@ impl Projector {
 
     /// Detections of `img` as points in the vehicle frame, down-sampled and filtered.
     pub fn project(&self, img: &PolarImage, detections: &[(usize, usize)]) -> Vec<Point2> {
+        self.filter(&self.points(img, detections))
+    }
+
+    /// Voxel down-sampling, then radius outlier removal.
+    pub fn filter(&self, points: &[Point2]) -> Vec<Point2> {
+        let down = voxel_downsample(points, self.config.voxel_size_m);
+        remove_radius_outliers(&down, self.config.outlier_radius_m, self.config.outlier_min_neighbours)
+    }
+
+    /// Detections of `img` as points in the vehicle frame, unfiltered.
+    pub fn points(&self, img: &PolarImage, detections: &[(usize, usize)]) -> Vec<Point2> {
         let edges;
         let detections = if self.config.leading_edges_only {
             edges =
