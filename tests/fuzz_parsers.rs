@@ -74,6 +74,35 @@ proptest! {
     }
 
     #[test]
+    fn mavlink_intake_never_panics_and_finds_frames_in_garbage(pre in proptest::collection::vec(any::<u8>(), 0..300), split in 1usize..64, yaw in -3.0f64..3.0) {
+        use oislam::autopilot::intake::{MavlinkFramer, sample_of};
+        use oislam::autopilot::{AttitudeSample, MavlinkEncoder, TelemetrySample};
+        let sample = TelemetrySample::Attitude(AttitudeSample { time_boot_s: 1.0, roll: 0.0, pitch: 0.0, yaw, roll_rate: 0.0, pitch_rate: 0.0, yaw_rate: 0.0 });
+        let mut stream = pre.clone();
+        stream.extend(MavlinkEncoder::new().encode(&sample));
+        stream.extend(&pre);
+        let mut f = MavlinkFramer::new();
+        let mut found = false;
+        for chunk in stream.chunks(split) {
+            f.push(chunk);
+            while let Some((_, m)) = f.next_message() {
+                if let Some(TelemetrySample::Attitude(a)) = sample_of(&m) {
+                    found |= (a.yaw - yaw).abs() < 1e-6;
+                }
+            }
+        }
+        // Garbage may hold a frame start that swallows the real frame; then one byte is lost
+        // per retry and the frame is found after it all the same.
+        prop_assert!(found);
+    }
+
+    #[test]
+    fn trajectory_and_pose_graph_parsers_never_panic(text in "\\PC{0,300}") {
+        let _ = oislam::eval::metrics::Trajectory::parse_tum(&text, "fuzz.tum");
+        let _ = oislam::slam::g2o::parse(&text, "fuzz.g2o");
+    }
+
+    #[test]
     fn world_parser_never_panics(text in "\\PC{0,400}") {
         let _ = oislam::sim::World::parse(&text, Path::new("fuzz.toml"));
     }

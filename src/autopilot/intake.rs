@@ -11,6 +11,15 @@ const STX_V1: u8 = 0xFE;
 /// A MAVLink 2 frame is at most 280 bytes with its signature.
 const MAX_FRAME: usize = 280;
 
+/// Length of the frame that starts `buf` (from its header), if the header is in.
+fn frame_len(buf: &[u8]) -> Option<usize> {
+    match *buf.first()? {
+        STX_V2 => Some(12 + *buf.get(1)? as usize + if buf.get(2)? & 0x01 != 0 { 13 } else { 0 }),
+        STX_V1 => Some(8 + *buf.get(1)? as usize),
+        _ => None,
+    }
+}
+
 /// Splits a byte stream into MAVLink 1/2 frames and decodes them with the ArduPilot dialect.
 #[derive(Debug, Default)]
 pub struct MavlinkFramer {
@@ -35,16 +44,11 @@ impl MavlinkFramer {
         }
     }
 
-    fn frame_len(&self) -> Option<usize> {
-        match *self.buf.first()? {
-            STX_V2 => {
-                let len = *self.buf.get(1)? as usize;
-                let signed = self.buf.get(2)? & 0x01 != 0;
-                Some(12 + len + if signed { 13 } else { 0 })
-            }
-            STX_V1 => Some(8 + *self.buf.get(1)? as usize),
-            _ => None,
-        }
+    /// The whole, checksum-valid frame at the start of `buf`, decoded.
+    fn decode_at(buf: &[u8]) -> Option<(MavHeader, MavMessage)> {
+        let len = frame_len(buf)?;
+        let version = if buf[0] == STX_V2 { mavlink::MavlinkVersion::V2 } else { mavlink::MavlinkVersion::V1 };
+        MavlinkReader::new(buf.get(..len)?).read_message::<MavMessage>(version).ok()
     }
 
     /// The next message, or `None` when more bytes are needed.
@@ -63,19 +67,24 @@ impl MavlinkFramer {
                     return None;
                 }
             }
-            let len = self.frame_len()?;
+            let len = frame_len(&self.buf)?;
             if self.buf.len() < len {
-                return None;
+                // A stray start byte can claim more bytes than have come; a whole valid frame
+                // behind it shows that it was garbage.
+                let later = (1..self.buf.len()).find(|&i| {
+                    (self.buf[i] == STX_V2 || self.buf[i] == STX_V1) && Self::decode_at(&self.buf[i..]).is_some()
+                })?;
+                self.skipped_bytes += later as u64;
+                self.buf.drain(..later);
+                continue;
             }
-            let version = if self.buf[0] == STX_V2 { mavlink::MavlinkVersion::V2 } else { mavlink::MavlinkVersion::V1 };
-            let decoded = MavlinkReader::new(&self.buf[..len]).read_message::<MavMessage>(version);
-            match decoded {
-                Ok(m) => {
+            match Self::decode_at(&self.buf[..len]) {
+                Some(m) => {
                     self.buf.drain(..len);
                     self.frames += 1;
                     return Some(m);
                 }
-                Err(_) => {
+                None => {
                     // Not a frame here after all (or a damaged one): resume one byte on.
                     self.skipped_bytes += 1;
                     self.buf.drain(..1);
