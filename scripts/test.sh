@@ -10,6 +10,8 @@ rustup component add rustfmt clippy >/dev/null 2>&1 || true
 if command -v python3 >/dev/null; then
   python3 -c "import gtsam" 2>/dev/null || python3 -m pip install --quiet --disable-pip-version-check gtsam==4.3.0 \
     || echo "gtsam could not be installed: the live GTSAM comparison will be skipped"
+  python3 -c "import pymavlink" 2>/dev/null || python3 -m pip install --quiet --disable-pip-version-check pymavlink==2.4.50 \
+    || echo "pymavlink could not be installed: the MAVLink peer test will be skipped"
 fi
 cargo fmt --all --check
 cargo clippy --workspace --all-targets --release --locked -- -D warnings

@@ -113,12 +113,17 @@ impl MavlinkEncoder {
 
     /// The MAVLink 2 frame for a sample.
     pub fn encode(&mut self, sample: &TelemetrySample) -> Vec<u8> {
-        let ((sys, comp), msg) = Self::message(sample);
+        let (sender, msg) = Self::message(sample);
+        self.encode_message(sender, &msg)
+    }
+
+    /// The MAVLink 2 frame of any message from `(system, component)`.
+    pub fn encode_message(&mut self, (sys, comp): (u8, u8), msg: &mav::MavMessage) -> Vec<u8> {
         let seq = self.sequence.entry((sys, comp)).or_insert(0);
         let header = MavHeader { system_id: sys as _, component_id: comp, sequence: *seq };
         *seq = seq.wrapping_add(1);
         let mut out = Vec::with_capacity(64);
-        mavlink::write_versioned_msg(&mut out, MavlinkVersion::V2, header, &msg).expect("writing to a Vec");
+        mavlink::write_versioned_msg(&mut out, MavlinkVersion::V2, header, msg).expect("writing to a Vec");
         out
     }
 }

@@ -3,6 +3,7 @@
 
 mod ardusub;
 pub mod intake;
+pub mod output;
 mod samples;
 
 pub use ardusub::{DVL_COMPID, DVL_SYSID, MavlinkEncoder};

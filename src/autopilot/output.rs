@@ -1,0 +1,92 @@
+//! What the companion sends to ArduSub: its heartbeat (an onboard controller in the vehicle's
+//! system, component 197 VISUAL_INERTIAL_ODOMETRY, never sysid 255), the position estimate as
+//! VISION_POSITION_ESTIMATE with the MAVLink 2 extension fields (covariance, reset_counter),
+//! and STATUSTEXT for the operator.
+
+use crate::geometry::Mat3;
+use mavlink::dialects::ardupilotmega as mav;
+
+/// MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY.
+pub const COMPANION_COMPID: u8 = 197;
+
+/// One position estimate in the EKF's frame: NED metres from the EKF origin.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PositionEstimate {
+    pub time_usec: u64,
+    pub north: f64,
+    pub east: f64,
+    pub depth: f64,
+    pub roll: f64,
+    pub pitch: f64,
+    pub yaw: f64,
+    /// Covariance of (north, east, yaw).
+    pub planar_covariance: Mat3,
+    /// Variances the companion does not estimate itself (depth from the Bar30, attitude from the
+    /// AHRS): stated so that the 6 x 6 matrix is complete.
+    pub depth_variance: f64,
+    pub attitude_variance: f64,
+    /// Incremented only when the estimate jumps on purpose (a loop closure moved it).
+    pub reset_counter: u8,
+}
+
+impl PositionEstimate {
+    /// The 21 covariance entries over (x, y, z, roll, pitch, yaw).
+    pub fn covariance(&self) -> [f32; 21] {
+        let mut full = [[0.0f64; 6]; 6];
+        let map = [0usize, 1, 5];
+        for (a, &i) in map.iter().enumerate() {
+            for (b, &j) in map.iter().enumerate() {
+                full[i][j] = self.planar_covariance[(a, b)];
+            }
+        }
+        full[2][2] = self.depth_variance;
+        full[3][3] = self.attitude_variance;
+        full[4][4] = self.attitude_variance;
+        let mut out = [0.0f32; 21];
+        let mut k = 0;
+        for (i, row) in full.iter().enumerate() {
+            for v in &row[i..] {
+                out[k] = *v as f32;
+                k += 1;
+            }
+        }
+        out
+    }
+
+    pub fn message(&self) -> mav::MavMessage {
+        mav::MavMessage::VISION_POSITION_ESTIMATE(mav::VISION_POSITION_ESTIMATE_DATA {
+            usec: self.time_usec,
+            x: self.north as f32,
+            y: self.east as f32,
+            z: self.depth as f32,
+            roll: self.roll as f32,
+            pitch: self.pitch as f32,
+            yaw: self.yaw as f32,
+            covariance: self.covariance(),
+            reset_counter: self.reset_counter,
+        })
+    }
+}
+
+/// The companion's 1 Hz heartbeat.
+pub fn companion_heartbeat() -> mav::MavMessage {
+    mav::MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: mav::MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: mav::MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: mav::MavModeFlag::empty(),
+        system_status: mav::MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
+/// A STATUSTEXT (text cut to the field's 50 bytes on a character boundary).
+pub fn status_text(severity: mav::MavSeverity, text: &str) -> mav::MavMessage {
+    let mut end = text.len().min(50);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    let mut bytes = [0u8; 50];
+    bytes[..end].copy_from_slice(&text.as_bytes()[..end]);
+    mav::MavMessage::STATUSTEXT(mav::STATUSTEXT_DATA { severity, text: bytes.into(), id: 0, chunk_seq: 0 })
+}
