@@ -243,7 +243,7 @@ fn bad_world_files_and_unknown_names_are_clear_errors() {
 #[test]
 fn shipped_world_files_are_the_built_in_worlds() {
     for name in oislam::sim::BUILTIN_WORLDS {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("worlds").join(format!("{name}.toml"));
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src/sim/worlds").join(format!("{name}.toml"));
         let file = oislam::sim::World::load(&path).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(
             file,

@@ -6,7 +6,7 @@ use crate::overhead::Georeference;
 use std::path::Path;
 
 /// Built-in world names: two training harbours, a fly-through validation marina, and a loop
-/// harbour for the 2.7 km long-distance mission. Each also ships as `worlds/<name>.toml`.
+/// harbour for the 2.7 km long-distance mission. Each also ships as `src/sim/worlds/<name>.toml`.
 pub const BUILTIN_WORLDS: [&str; 4] = ["train-marina", "train-pier", "val-marina", "val-loop"];
 
 pub fn builtin_world(name: &str) -> Option<World> {
