@@ -7,6 +7,7 @@ use oislam::eval::metrics::{Trajectory, evaluate};
 use oislam::eval::pictures::{Track, overlay_picture, ping_fan_picture, ping_polar_picture, save_png, world_picture};
 use oislam::record::{RecordReader, Stream};
 use oislam::sim::export::write_simulation;
+use oislam::sim::overhead::CameraModel;
 use oislam::sim::{BUILTIN_WORLDS, MissionConfig, resolve_trajectory, resolve_world};
 use oislam::slam::driver::{Link, SlamConfig, StageClock};
 use oislam::slam::offline::{OfflineRun, run_recording};
@@ -43,6 +44,9 @@ enum Command {
         /// Mission configuration (TOML, sections of `MissionConfig`); defaults otherwise.
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Metres per pixel of the overhead image and its mask.
+        #[arg(long, default_value_t = 0.1)]
+        image_resolution: f64,
         #[arg(long)]
         out: PathBuf,
     },
@@ -108,8 +112,8 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Demo { out } => demo(&out),
-        Command::Sim { world, trajectory, seed, config, out } => {
-            simulate(&world, &trajectory, seed, config.as_deref(), &out)
+        Command::Sim { world, trajectory, seed, config, image_resolution, out } => {
+            simulate(&world, &trajectory, seed, config.as_deref(), image_resolution, &out)
         }
         Command::World { command } => world_command(command),
         Command::Ping { recording, index, out, width } => render_ping(&recording, index, &out, width),
@@ -142,7 +146,7 @@ fn main() -> Result<()> {
 /// print the paper's table and draw the overlay.
 fn demo(out: &Path) -> Result<()> {
     let (world_name, trajectory) = ("val-marina", "fly-through-lr");
-    simulate(world_name, trajectory, 0, None, out)?;
+    simulate(world_name, trajectory, 0, None, 0.1, out)?;
     let config = SlamConfig::default();
     let recording = out.join("mission.oisrec");
     let (run, rep) = run_slam(&recording, config.clone())?;
@@ -231,7 +235,17 @@ fn print_metrics(r: &SlamReport) {
     }
 }
 
-fn simulate(world: &str, trajectory: &str, seed: u64, config: Option<&Path>, out: &Path) -> Result<()> {
+fn simulate(
+    world: &str,
+    trajectory: &str,
+    seed: u64,
+    config: Option<&Path>,
+    image_resolution: f64,
+    out: &Path,
+) -> Result<()> {
+    if !(0.02..=5.0).contains(&image_resolution) {
+        bail!("--image-resolution {image_resolution} m/pixel is outside 0.02..=5");
+    }
     let world = resolve_world(world)?;
     let mut cfg: MissionConfig = match config {
         Some(p) => toml::from_str(&std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
@@ -250,7 +264,8 @@ fn simulate(world: &str, trajectory: &str, seed: u64, config: Option<&Path>, out
     let bar = ProgressBar::new(1000).with_style(
         ProgressStyle::with_template("{bar:40} {percent:>3}% {elapsed_precise} eta {eta}").expect("valid template"),
     );
-    let summary = write_simulation(&world, &trajectory, &cfg, out, |f| bar.set_position((f * 1000.0) as u64))?;
+    let camera = CameraModel { resolution_m: image_resolution, seed, ..CameraModel::default() };
+    let summary = write_simulation(&world, &trajectory, &cfg, &camera, out, |f| bar.set_position((f * 1000.0) as u64))?;
     bar.finish_and_clear();
     println!(
         "mission time {:.1} s, {:.0} m flown; {} bytes recorded",

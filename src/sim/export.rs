@@ -49,6 +49,7 @@ pub fn write_simulation(
     world: &World,
     trajectory: &Trajectory,
     config: &MissionConfig,
+    camera: &CameraModel,
     out: &Path,
     progress: impl FnMut(f64),
 ) -> Result<SimSummary, ExportError> {
@@ -105,7 +106,7 @@ pub fn write_simulation(
     writer.flush()?;
     tum.flush().map_err(io(&tum_path))?;
 
-    let overhead = render_overhead(world, &CameraModel { seed: config.seed, ..CameraModel::default() });
+    let overhead = render_overhead(world, camera);
     for (name, img) in [("overhead.png", &overhead.rgb), ("overhead_mask.png", &overhead.mask)] {
         let p = file(name);
         img.save(&p).map_err(|source| ExportError::Image { path: p.clone(), source })?;
