@@ -87,6 +87,8 @@ pub struct NssmConfig {
     pub sigma_floor: [f64; 3],
     /// Loop closures that PCM let through can still be wrong: a robust kernel limits them.
     pub kernel: RobustKernel,
+    /// ICP runs from perturbed starts whose spread is added to a loop closure's covariance.
+    pub icp_restarts: usize,
 }
 
 impl Default for NssmConfig {
@@ -110,8 +112,9 @@ impl Default for NssmConfig {
             min_overlap: 0.65,
             pcm_window: 5,
             min_pcm: 3,
-            sigma_floor: [0.25, 0.25, 0.01],
+            sigma_floor: [0.1, 0.1, 0.01],
             kernel: RobustKernel::Cauchy { k: 1.0 },
+            icp_restarts: 8,
         }
     }
 }
@@ -365,10 +368,40 @@ impl Slam {
         search: &GuessSearch,
         gates: (f64, f64, f64),
     ) -> Result<IcpResult, &'static str> {
+        self.register_with_spread(source, target, guess, search, gates, 0).map(|(r, _)| r)
+    }
+
+    /// [`Self::register`], and with `restarts > 0` also the covariance of the results of ICP
+    /// started from that many perturbed starts (how far apart the solutions are is what the
+    /// match really knows).
+    fn register_with_spread(
+        &self,
+        source: &[Point2],
+        target: Vec<Point2>,
+        guess: Pose2,
+        search: &GuessSearch,
+        gates: (f64, f64, f64),
+        restarts: usize,
+    ) -> Result<(IcpResult, Option<Mat3>), &'static str> {
         let grid = ConsensusGrid::new(&target, search.cell_m, search.consensus_distance_m).ok_or("target too large")?;
         let (start, _) = grid.search(source, &guess, search);
         let target = ScanTarget::new(target).ok_or("empty target")?;
         let r = self.icp.align(source, &target, start).ok_or("icp failed")?;
+        let spread = (restarts > 0).then(|| {
+            let mut cov = Mat3::zeros();
+            let mut n = 0.0f64;
+            for i in 0..restarts {
+                // A deterministic ring of starts: 0.5 m and 3 deg around the search's guess.
+                let a = std::f64::consts::TAU * i as f64 / restarts as f64;
+                let d = Pose2::new(0.5 * a.cos(), 0.5 * a.sin(), if i % 2 == 0 { 0.05 } else { -0.05 });
+                if let Some(ri) = self.icp.align(source, &target, start.compose(&d)) {
+                    let e = r.transform.local(&ri.transform);
+                    cov += e * e.transpose();
+                    n += 1.0;
+                }
+            }
+            cov / n.max(1.0)
+        });
         let d = guess.between(&r.transform);
         if d.translation().norm() > gates.0 || d.yaw.abs() > gates.1.to_radians() {
             return Err("disagrees with the prediction");
@@ -376,7 +409,7 @@ impl Slam {
         if r.overlap < gates.2 {
             return Err("overlap too small");
         }
-        Ok(r)
+        Ok((r, spread))
     }
 
     fn sequential_scan_match(&self, k: usize, odom: Pose2) -> Result<IcpResult, &'static str> {
@@ -421,17 +454,13 @@ impl Slam {
             return reject(self, "too few points");
         }
         let guess = self.values.at(j).between(&self.values.at(k));
-        let r = match self.register(
-            &source,
-            target,
-            guess,
-            &c.search,
-            (c.max_translation_m, c.max_rotation_deg, c.min_overlap),
-        ) {
+        let gates = (c.max_translation_m, c.max_rotation_deg, c.min_overlap);
+        let (r, spread) = match self.register_with_spread(&source, target, guess, &c.search, gates, c.icp_restarts) {
             Ok(r) => r,
             Err(why) => return reject(self, why),
         };
-        let covariance = covariance_with_floor(&r.information, &c.sigma_floor);
+        let own = covariance_with_floor(&r.information, &c.sigma_floor);
+        let covariance = spread.map_or(own, |s| own + s);
         let candidate = LoopCandidate { source: k, target: j, measured: r.transform, covariance };
         self.window.retain(|(w, _)| k - w.source <= c.pcm_window);
         self.window.push((candidate, false));
