@@ -25,18 +25,7 @@ fn world(objects: Vec<WorldObject>) -> World {
 }
 
 fn structure(id: &str, above: Vec<Shape>, under: Vec<Shape>, draft: Option<f64>) -> WorldObject {
-    WorldObject {
-        id: id.into(),
-        class: ObjectClass::Structure,
-        kind: "test".into(),
-        height_m: 1.5,
-        draft_m: draft,
-        reflectivity: 1.0,
-        in_overhead_image: None,
-        in_mission: None,
-        above_water: above,
-        underwater: under,
-    }
+    WorldObject::structure(id.into(), "test", 1.5, above, under, draft)
 }
 
 fn rect(x0: f64, y0: f64, x1: f64, y1: f64) -> Shape {

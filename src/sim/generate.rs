@@ -63,18 +63,7 @@ impl Builder {
         under: Vec<Shape>,
         draft: Option<f64>,
     ) {
-        self.objects.push(WorldObject {
-            id,
-            class: ObjectClass::Structure,
-            kind: kind.into(),
-            height_m: height,
-            draft_m: draft,
-            reflectivity: 1.0,
-            in_overhead_image: None,
-            in_mission: None,
-            above_water: above,
-            underwater: under,
-        });
+        self.objects.push(WorldObject::structure(id, kind, height, above, under, draft));
     }
 
     /// Land behind a vertical seawall: seen overhead and reflecting sound on the same outline.

@@ -127,6 +127,29 @@ pub struct WorldObject {
 }
 
 impl WorldObject {
+    /// Static structure with outlines above and under water; `draft` None reaches the seafloor.
+    pub fn structure(
+        id: String,
+        kind: &str,
+        height_m: f64,
+        above_water: Vec<Shape>,
+        underwater: Vec<Shape>,
+        draft_m: Option<f64>,
+    ) -> Self {
+        Self {
+            id,
+            class: ObjectClass::Structure,
+            kind: kind.into(),
+            height_m,
+            draft_m,
+            reflectivity: 1.0,
+            in_overhead_image: None,
+            in_mission: None,
+            above_water,
+            underwater,
+        }
+    }
+
     /// Whether the overhead camera saw it (static structure always).
     pub fn in_overhead_image(&self) -> bool {
         self.class == ObjectClass::Structure || self.in_overhead_image.unwrap_or(true)

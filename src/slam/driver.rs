@@ -359,22 +359,10 @@ impl Slam {
         voxel_downsample(&pts, self.config.projection.voxel_size_m)
     }
 
-    /// Search, then ICP; the result if it passes the gates.
+    /// Search, then ICP; the result if it passes the gates. With `restarts > 0` also the
+    /// covariance of the results of ICP started from that many perturbed starts (how far apart
+    /// the solutions are is what the match really knows).
     fn register(
-        &self,
-        source: &[Point2],
-        target: Vec<Point2>,
-        guess: Pose2,
-        search: &GuessSearch,
-        gates: (f64, f64, f64),
-    ) -> Result<IcpResult, &'static str> {
-        self.register_with_spread(source, target, guess, search, gates, 0).map(|(r, _)| r)
-    }
-
-    /// [`Self::register`], and with `restarts > 0` also the covariance of the results of ICP
-    /// started from that many perturbed starts (how far apart the solutions are is what the
-    /// match really knows).
-    fn register_with_spread(
         &self,
         source: &[Point2],
         target: Vec<Point2>,
@@ -423,7 +411,8 @@ impl Slam {
         if source.len() < c.min_points || target.len() < c.min_points {
             return Err("too few points");
         }
-        self.register(source, target, odom, &c.search, (c.max_translation_m, c.max_rotation_deg, c.min_overlap))
+        self.register(source, target, odom, &c.search, (c.max_translation_m, c.max_rotation_deg, c.min_overlap), 0)
+            .map(|(r, _)| r)
     }
 
     fn fan_centre(&self, k: usize) -> Point2 {
@@ -455,7 +444,7 @@ impl Slam {
         }
         let guess = self.values.at(j).between(&self.values.at(k));
         let gates = (c.max_translation_m, c.max_rotation_deg, c.min_overlap);
-        let (r, spread) = match self.register_with_spread(&source, target, guess, &c.search, gates, c.icp_restarts) {
+        let (r, spread) = match self.register(&source, target, guess, &c.search, gates, c.icp_restarts) {
             Ok(r) => r,
             Err(why) => return reject(self, why),
         };
