@@ -97,6 +97,18 @@ proptest! {
     }
 
     #[test]
+    fn lying_pings_pass_through_detection_projection_and_pictures(beams in 0usize..4, rows in 0usize..80, res in prop_oneof![Just(0.0), Just(f64::NAN), Just(f64::INFINITY), 0.001f64..1.0], fill in any::<u8>()) {
+        use oislam::slam::cfar::{Cfar, CfarConfig};
+        use oislam::slam::projection::{ProjectionConfig, Projector};
+        use oislam::sonar::PolarImage;
+        let img = PolarImage { n_ranges: rows, n_beams: beams, range_resolution: res, bearings: vec![0.1; beams], intensity: vec![fill; rows * beams] };
+        let det = Cfar::new(CfarConfig { intensity_gate: 0, ..CfarConfig::default() }).detect(&img);
+        let _ = Projector::new(ProjectionConfig::default()).project(&img, &det);
+        let _ = oislam::eval::pictures::ping_fan_picture(&img, 64);
+        let _ = oislam::eval::pictures::ping_polar_picture(&img);
+    }
+
+    #[test]
     fn trajectory_and_pose_graph_parsers_never_panic(text in "\\PC{0,300}") {
         let _ = oislam::eval::metrics::Trajectory::parse_tum(&text, "fuzz.tum");
         let _ = oislam::slam::g2o::parse(&text, "fuzz.g2o");

@@ -57,9 +57,16 @@ pub fn ping_polar_picture(p: &PolarImage) -> RgbImage {
 /// The fan in Cartesian sonar coordinates: forward up, starboard right, `width` pixels wide.
 pub fn ping_fan_picture(p: &PolarImage, width: u32) -> RgbImage {
     let max_r = p.max_range();
-    let half = p.bearings.last().copied().unwrap_or(1.0).abs().max(p.bearings[0].abs());
+    let (Some(&first), Some(&last)) = (p.bearings.first(), p.bearings.last()) else {
+        return RgbImage::new(width, 1);
+    };
+    let half = first.abs().max(last.abs());
+    if !(max_r.is_finite() && max_r > 0.0 && half > 0.0) {
+        return RgbImage::new(width, 1);
+    }
     let half_width = max_r * half.sin();
-    let scale = width as f64 / (2.0 * half_width);
+    // Narrow fans would make a very tall picture: at most four times as tall as wide.
+    let scale = (width as f64 / (2.0 * half_width)).min(4.0 * width as f64 / max_r);
     let height = (max_r * scale).ceil() as u32 + 1;
     let mut img = RgbImage::from_pixel(width, height, Rgb([0, 0, 0]));
     for y in 0..height {

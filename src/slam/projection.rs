@@ -99,7 +99,7 @@ pub fn leading_edges(detections: &[(usize, usize)], n_beams: usize, gap_rows: us
     let mut out = Vec::new();
     for &(row, beam) in detections {
         let Some(slot) = last.get_mut(beam) else { continue };
-        if slot.is_none_or(|r| row > r + gap_rows) {
+        if slot.is_none_or(|r| row > r.saturating_add(gap_rows)) {
             out.push((row, beam));
         }
         *slot = Some(row);
