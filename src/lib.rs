@@ -6,6 +6,7 @@
 //! [`eval`] (pictures) and [`raster`] (drawing on images).
 
 pub mod autopilot;
+pub mod companion;
 pub mod eval;
 pub mod geometry;
 pub mod overhead;

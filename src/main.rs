@@ -3,6 +3,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use oislam::companion::config::CompanionConfig;
 use oislam::eval::metrics::{Trajectory, evaluate};
 use oislam::eval::pictures::{Track, overlay_picture, ping_fan_picture, ping_polar_picture, save_png, world_picture};
 use oislam::record::{RecordReader, Stream};
@@ -83,6 +84,17 @@ enum Command {
     },
     /// The paper's metrics of a TUM trajectory against ground truth.
     Eval { estimate: PathBuf, ground_truth: PathBuf },
+    /// The companion configuration (`oislam run --config`).
+    Config {
+        #[command(subcommand)]
+        command: ConfigCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum ConfigCommand {
+    /// Validate a configuration file and print every problem at once.
+    Check { file: PathBuf },
 }
 
 #[derive(Subcommand)]
@@ -108,8 +120,18 @@ enum WorldCommand {
     },
 }
 
-fn main() -> Result<()> {
-    let cli = Cli::parse();
+fn main() -> std::process::ExitCode {
+    // Errors are for people: the message and its causes, without a backtrace.
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Demo { out } => demo(&out),
         Command::Sim { world, trajectory, seed, config, image_resolution, out } => {
@@ -131,6 +153,20 @@ fn main() -> Result<()> {
             println!(
                 "wrote keyframes.tum, dead_reckoning.tum, map.csv, graph.g2o, config.toml, report.json in {}",
                 out.display()
+            );
+            Ok(())
+        }
+        Command::Config { command: ConfigCommand::Check { file } } => {
+            let c = CompanionConfig::load(&file)?;
+            println!(
+                "{}: ok (autopilot {}, sonar {} at {} m with {} beams, output {:?} at {} Hz)",
+                file.display(),
+                c.autopilot.connection,
+                c.sonar.address,
+                c.sonar.range_m,
+                c.sonar.beams,
+                c.output.message,
+                c.output.rate_hz
             );
             Ok(())
         }

@@ -1,0 +1,346 @@
+//! The one TOML configuration of `oislam run`: the autopilot link, the sonar, the mountings,
+//! the map, the output to EKF3, the recorder and the SLAM parameters. Unknown keys are errors
+//! (with their line); impossible values are errors naming their key. `oislam config check`
+//! prints every problem at once.
+
+use crate::overhead::Georeference;
+use crate::slam::driver::SlamConfig;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("{path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("{path}: {}", problems.join("; "))]
+    Invalid { path: String, problems: Vec<String> },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AutopilotConfig {
+    /// `udpin:ADDR:PORT`, `udpout:ADDR:PORT`, `tcpin:ADDR:PORT`, `tcpout:ADDR:PORT` (BlueOS
+    /// router endpoints, SITL) or `serial:DEVICE:BAUD`.
+    pub connection: String,
+    /// The vehicle's system id (0: adopt the autopilot's from its heartbeat). Never 255, the GCS's.
+    pub system_id: u8,
+    /// 197 = MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY.
+    pub component_id: u8,
+    /// Which SCALED_PRESSUREn carries the depth sensor (the Bar30 is usually the second baro).
+    pub pressure_instance: u8,
+    pub water_density: f64,
+    /// Requested rates (MAV_CMD_SET_MESSAGE_INTERVAL), Hz.
+    pub attitude_rate_hz: f64,
+    pub imu_rate_hz: f64,
+    pub pressure_rate_hz: f64,
+}
+
+impl Default for AutopilotConfig {
+    fn default() -> Self {
+        Self {
+            connection: "udpin:0.0.0.0:14770".into(),
+            system_id: 1,
+            component_id: 197,
+            pressure_instance: 2,
+            water_density: 1025.0,
+            attitude_rate_hz: 25.0,
+            imu_rate_hz: 25.0,
+            pressure_rate_hz: 10.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PingRate {
+    Normal,
+    High,
+    Highest,
+    Low,
+    Lowest,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SonarConfig {
+    /// The sonar's IPv4 address, or "auto" to take it from its status broadcasts.
+    pub address: String,
+    pub data_port: u16,
+    pub status_port: u16,
+    /// 1 = 750 kHz (130 deg), 2 = 1.2 MHz.
+    pub master_mode: u8,
+    pub range_m: f64,
+    pub gain_percent: f64,
+    /// Gamma x 255.
+    pub gamma: u8,
+    pub ping_rate: PingRate,
+    pub beams: u16,
+    /// 0: the sonar computes it from the salinity.
+    pub speed_of_sound_mps: f64,
+    pub salinity_ppt: f64,
+    /// Re-send the fire message at least this often (the device's keep-alive).
+    pub keepalive_s: f64,
+    /// No ping for this long: reconnect.
+    pub silence_timeout_s: f64,
+}
+
+impl Default for SonarConfig {
+    fn default() -> Self {
+        Self {
+            address: "auto".into(),
+            data_port: 52100,
+            status_port: 52102,
+            master_mode: 1,
+            range_m: 30.0,
+            gain_percent: 50.0,
+            gamma: 127,
+            ping_rate: PingRate::Low,
+            beams: 512,
+            speed_of_sound_mps: 0.0,
+            salinity_ppt: 35.0,
+            keepalive_s: 1.0,
+            silence_timeout_s: 3.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MapConfig {
+    pub georef: Georeference,
+    /// The georeferenced overhead image (PNG with a world file) and its class mask.
+    #[serde(default)]
+    pub overhead_image: Option<String>,
+    #[serde(default)]
+    pub overhead_mask: Option<String>,
+    /// Where the dive starts, NED metres from the georeference and heading in degrees.
+    pub initial_north_m: f64,
+    pub initial_east_m: f64,
+    pub initial_heading_deg: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutputMessage {
+    VisionPositionEstimate,
+    Odometry,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputConfig {
+    pub message: OutputMessage,
+    pub rate_hz: f64,
+    /// A correction larger than this is sent as a reset (reset_counter incremented).
+    pub reset_distance_m: f64,
+    /// Faster apparent motion than this between two estimates is not sent without a reset.
+    pub max_speed_mps: f64,
+}
+
+impl Default for OutputConfig {
+    fn default() -> Self {
+        Self {
+            message: OutputMessage::VisionPositionEstimate,
+            rate_hz: 10.0,
+            reset_distance_m: 1.0,
+            max_speed_mps: 2.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecorderConfig {
+    pub directory: String,
+    pub flush_interval_s: f64,
+}
+
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        Self { directory: "recordings".into(), flush_interval_s: 1.0 }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct CompanionConfig {
+    pub autopilot: AutopilotConfig,
+    pub sonar: SonarConfig,
+    pub mounting: crate::sim::sonar::SonarMounting,
+    pub map: Option<MapConfig>,
+    pub output: OutputConfig,
+    pub recorder: RecorderConfig,
+    pub slam: SlamConfig,
+}
+
+fn need(problems: &mut Vec<String>, ok: bool, message: String) {
+    if !ok {
+        problems.push(message);
+    }
+}
+
+/// Checks `udpin:ADDR:PORT`-style connection strings.
+fn check_connection(c: &str) -> Result<(), String> {
+    let (scheme, rest) =
+        c.split_once(':').ok_or_else(|| format!("{c:?} has no scheme (udpin:, udpout:, tcpin:, tcpout:, serial:)"))?;
+    match scheme {
+        "udpin" | "udpout" | "tcpin" | "tcpout" => {
+            let (host, port) = rest.rsplit_once(':').ok_or_else(|| format!("{c:?} needs HOST:PORT"))?;
+            if host.is_empty() {
+                return Err(format!("{c:?} has no host"));
+            }
+            port.parse::<u16>().map(|_| ()).map_err(|_| format!("{c:?}: port {port:?} is not 0..=65535"))
+        }
+        "serial" => {
+            let (dev, baud) = rest.rsplit_once(':').ok_or_else(|| format!("{c:?} needs DEVICE:BAUD"))?;
+            if dev.is_empty() {
+                return Err(format!("{c:?} has no device"));
+            }
+            match baud.parse::<u32>() {
+                Ok(b) if (1200..=4_000_000).contains(&b) => Ok(()),
+                _ => Err(format!("{c:?}: baud {baud:?} is not a rate between 1200 and 4000000")),
+            }
+        }
+        other => Err(format!("{c:?}: unknown scheme {other:?} (udpin, udpout, tcpin, tcpout, serial)")),
+    }
+}
+
+impl CompanionConfig {
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: name.clone(), source })?;
+        Self::parse(&text, &name)
+    }
+
+    pub fn parse(text: &str, name: &str) -> Result<Self, ConfigError> {
+        let c: CompanionConfig =
+            toml::from_str(text).map_err(|e| ConfigError::Parse { path: name.into(), message: e.to_string() })?;
+        let problems = c.problems();
+        if problems.is_empty() { Ok(c) } else { Err(ConfigError::Invalid { path: name.into(), problems }) }
+    }
+
+    /// Every impossible value, each naming its key.
+    pub fn problems(&self) -> Vec<String> {
+        let mut p = Vec::new();
+        let a = &self.autopilot;
+        if let Err(e) = check_connection(&a.connection) {
+            p.push(format!("autopilot.connection: {e}"));
+        }
+        need(
+            &mut p,
+            a.system_id != 255,
+            "autopilot.system_id: 255 is the ground station's; use the vehicle's (1) or 0 to adopt it".into(),
+        );
+        need(
+            &mut p,
+            a.component_id != 0,
+            "autopilot.component_id: 0 is not a component; 197 is VISUAL_INERTIAL_ODOMETRY".into(),
+        );
+        need(
+            &mut p,
+            (1..=3).contains(&a.pressure_instance),
+            format!("autopilot.pressure_instance: {} is not 1, 2 or 3", a.pressure_instance),
+        );
+        need(
+            &mut p,
+            (990.0..=1050.0).contains(&a.water_density),
+            format!("autopilot.water_density: {} kg/m^3 is not water", a.water_density),
+        );
+        for (k, v) in [
+            ("attitude_rate_hz", a.attitude_rate_hz),
+            ("imu_rate_hz", a.imu_rate_hz),
+            ("pressure_rate_hz", a.pressure_rate_hz),
+        ] {
+            need(&mut p, (0.5..=100.0).contains(&v), format!("autopilot.{k}: {v} Hz is outside 0.5..=100"));
+        }
+        let s = &self.sonar;
+        if s.address != "auto" && s.address.parse::<std::net::Ipv4Addr>().is_err() {
+            p.push(format!("sonar.address: {:?} is neither \"auto\" nor an IPv4 address", s.address));
+        }
+        let max_range = if s.master_mode == 2 { 40.0 } else { 120.0 };
+        need(
+            &mut p,
+            s.master_mode == 1 || s.master_mode == 2,
+            format!("sonar.master_mode: {} is not 1 (750 kHz) or 2 (1.2 MHz)", s.master_mode),
+        );
+        need(
+            &mut p,
+            (0.1..=max_range).contains(&s.range_m),
+            format!("sonar.range_m: {} m is beyond the M750d's {max_range} m in this mode", s.range_m),
+        );
+        need(
+            &mut p,
+            (0.0..=100.0).contains(&s.gain_percent),
+            format!("sonar.gain_percent: {} is not 0..=100", s.gain_percent),
+        );
+        need(&mut p, s.beams == 256 || s.beams == 512, format!("sonar.beams: {} is not 256 or 512", s.beams));
+        need(
+            &mut p,
+            s.speed_of_sound_mps == 0.0 || (1400.0..=1600.0).contains(&s.speed_of_sound_mps),
+            format!("sonar.speed_of_sound_mps: {} is neither 0 (automatic) nor 1400..=1600", s.speed_of_sound_mps),
+        );
+        need(
+            &mut p,
+            (0.0..=45.0).contains(&s.salinity_ppt),
+            format!("sonar.salinity_ppt: {} is not 0..=45", s.salinity_ppt),
+        );
+        need(
+            &mut p,
+            s.keepalive_s > 0.0 && s.keepalive_s <= 1.0,
+            format!("sonar.keepalive_s: {} s; the fire must be re-sent at least once a second", s.keepalive_s),
+        );
+        need(
+            &mut p,
+            s.silence_timeout_s >= 1.0 && s.silence_timeout_s <= 30.0,
+            format!("sonar.silence_timeout_s: {} is outside 1..=30 s", s.silence_timeout_s),
+        );
+        need(&mut p, s.data_port != 0 && s.status_port != 0, "sonar ports must not be 0".into());
+        let m = &self.mounting;
+        for (k, v) in [("x_m", m.x_m), ("y_m", m.y_m), ("z_m", m.z_m)] {
+            if !(v.is_finite() && v.abs() <= 2.0) {
+                p.push(format!("mounting.{k}: {v} m is not on a BlueROV2-sized vehicle"));
+            }
+        }
+        if !(0.0..=60.0).contains(&m.tilt_deg) {
+            p.push(format!("mounting.tilt_deg: {} is outside 0..=60 (downwards)", m.tilt_deg));
+        }
+        if let Some(map) = &self.map {
+            if !map.georef.is_valid() {
+                p.push("map.georef: latitude must be within +-84 deg, longitude within +-180".into());
+            }
+            for (k, v) in [
+                ("initial_north_m", map.initial_north_m),
+                ("initial_east_m", map.initial_east_m),
+                ("initial_heading_deg", map.initial_heading_deg),
+            ] {
+                if !v.is_finite() {
+                    p.push(format!("map.{k}: {v} is not a number"));
+                }
+            }
+        }
+        let o = &self.output;
+        if !(4.0..=50.0).contains(&o.rate_hz) {
+            p.push(format!("output.rate_hz: {} Hz; EKF3 wants at least 4 and takes at most 50", o.rate_hz));
+        }
+        if !(o.reset_distance_m > 0.0 && o.reset_distance_m.is_finite()) {
+            p.push(format!("output.reset_distance_m: {} must be positive", o.reset_distance_m));
+        }
+        if !(o.max_speed_mps > 0.0 && o.max_speed_mps <= 10.0) {
+            p.push(format!("output.max_speed_mps: {} is outside (0, 10]", o.max_speed_mps));
+        }
+        let r = &self.recorder;
+        if r.directory.is_empty() {
+            p.push("recorder.directory: empty".into());
+        }
+        if !(r.flush_interval_s > 0.0 && r.flush_interval_s <= 1.0) {
+            p.push(format!(
+                "recorder.flush_interval_s: {} s; at most 1 s may be lost in a power cut",
+                r.flush_interval_s
+            ));
+        }
+        p
+    }
+}

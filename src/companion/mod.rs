@@ -1,0 +1,3 @@
+//! The companion runtime that runs on the vehicle (`oislam run`). So far: its configuration.
+
+pub mod config;
