@@ -16,9 +16,11 @@
 //! other damage with its byte offset.
 
 mod reader;
+mod recorder;
 mod writer;
 
 pub use reader::{Record, RecordDecoder, RecordReader};
+pub use recorder::Recorder;
 pub use writer::RecordWriter;
 
 use thiserror::Error;
