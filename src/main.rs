@@ -6,7 +6,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use oislam::companion::config::CompanionConfig;
 use oislam::eval::metrics::{Trajectory, evaluate};
 use oislam::eval::pictures::{Track, overlay_picture, ping_fan_picture, ping_polar_picture, save_png, world_picture};
-use oislam::record::{RecordReader, Stream};
+use oislam::record::import::{import_oculus_dump, import_tlog};
+use oislam::record::{RecordReader, RecordWriter, Stream};
 use oislam::sim::export::write_simulation;
 use oislam::sim::overhead::CameraModel;
 use oislam::sim::{BUILTIN_WORLDS, MissionConfig, resolve_trajectory, resolve_world};
@@ -84,10 +85,34 @@ enum Command {
     },
     /// The paper's metrics of a TUM trajectory against ground truth.
     Eval { estimate: PathBuf, ground_truth: PathBuf },
+    /// Turn other recordings into ours: a MAVLink telemetry log (`.tlog`) or a raw Oculus TCP dump.
+    Import {
+        #[command(subcommand)]
+        source: ImportSource,
+    },
     /// The companion configuration (`oislam run --config`).
     Config {
         #[command(subcommand)]
         command: ConfigCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum ImportSource {
+    /// A QGroundControl / MAVProxy telemetry log.
+    Tlog {
+        file: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Oculus messages as received on TCP, back to back (e.g. `oc_client -o`).
+    Oculus {
+        file: PathBuf,
+        /// The dump has no times: messages are spaced at this rate.
+        #[arg(long, default_value_t = 5.0)]
+        rate_hz: f64,
+        #[arg(long)]
+        out: PathBuf,
     },
 }
 
@@ -156,6 +181,7 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
+        Command::Import { source } => import(source),
         Command::Config { command: ConfigCommand::Check { file } } => {
             let c = CompanionConfig::load(&file)?;
             println!(
@@ -212,6 +238,35 @@ fn demo(out: &Path) -> Result<()> {
     println!(
         "wrote overlay.png (green truth, red dead reckoning, yellow SLAM, cyan map, magenta loop closures) and report.json in {}",
         out.display()
+    );
+    Ok(())
+}
+
+fn import(source: ImportSource) -> Result<()> {
+    let (file, out) = match &source {
+        ImportSource::Tlog { file, out } | ImportSource::Oculus { file, out, .. } => (file, out),
+    };
+    let input =
+        std::io::BufReader::new(std::fs::File::open(file).with_context(|| format!("reading {}", file.display()))?);
+    let mut meta = serde_json::Map::new();
+    meta.insert("imported_from".into(), file.display().to_string().into());
+    let output =
+        std::io::BufWriter::new(std::fs::File::create(out).with_context(|| format!("writing {}", out.display()))?);
+    let writer = RecordWriter::new(output, &out.display().to_string(), 0, meta)?;
+    let summary = match source {
+        ImportSource::Tlog { .. } => import_tlog(input, writer)?,
+        ImportSource::Oculus { rate_hz, .. } => {
+            if !(0.1..=100.0).contains(&rate_hz) {
+                bail!("--rate-hz {rate_hz} is outside 0.1..=100");
+            }
+            import_oculus_dump(input, writer, 0, (1e9 / rate_hz) as u64)?
+        }
+    };
+    println!(
+        "wrote {} records to {} ({} bytes skipped as garbage)",
+        summary.records,
+        out.display(),
+        summary.skipped_bytes
     );
     Ok(())
 }

@@ -109,6 +109,19 @@ proptest! {
     }
 
     #[test]
+    fn tlog_reader_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..2048), split in 1usize..100) {
+        let mut t = oislam::record::import::TlogReader::default();
+        for chunk in bytes.chunks(split) {
+            t.push(chunk);
+            for _ in 0..10_000 {
+                if t.next_entry().is_none() {
+                    break;
+                }
+            }
+        }
+    }
+
+    #[test]
     fn trajectory_and_pose_graph_parsers_never_panic(text in "\\PC{0,300}") {
         let _ = oislam::eval::metrics::Trajectory::parse_tum(&text, "fuzz.tum");
         let _ = oislam::slam::g2o::parse(&text, "fuzz.g2o");

@@ -15,6 +15,7 @@
 //! constant memory, treats a cut-off last record as the end (a power cut), and reports any
 //! other damage with its byte offset.
 
+pub mod import;
 mod reader;
 mod recorder;
 mod writer;

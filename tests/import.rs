@@ -1,0 +1,101 @@
+//! Importing other recordings: a telemetry log that pymavlink reads the same way, and the real
+//! Oculus TCP dump in `shared/data/oculus/`.
+
+mod common;
+
+use oislam::autopilot::intake::MavlinkFramer;
+use oislam::geometry::Point2;
+use oislam::record::import::{import_oculus_dump, import_tlog};
+use oislam::record::{RecordReader, RecordWriter, Stream};
+use oislam::sim::mission::{MissionConfig, SIM_EPOCH_UNIX_NS, run_mission};
+use oislam::sim::{Trajectory, builtin_world};
+use oislam::sonar::Framer;
+use oislam::sonar::protocol::SimplePing;
+use std::collections::BTreeMap;
+use std::process::Command;
+
+fn recording_streams(path: &std::path::Path) -> Vec<(Stream, u64, Vec<u8>)> {
+    RecordReader::open(path).unwrap().map(|r| r.unwrap()).map(|r| (r.stream, r.t_ns, r.payload)).collect()
+}
+
+#[test]
+fn a_tlog_imports_frame_for_frame_and_pymavlink_agrees() {
+    // A telemetry log as MAVProxy writes it: big-endian microseconds, then the frame.
+    let world = builtin_world("val-marina").unwrap();
+    let trajectory = Trajectory::through("tlog", 2.0, 1.0, vec![Point2::new(47.0, 46.0), Point2::new(47.0, 36.0)]);
+    let mut frames = Vec::new();
+    run_mission(
+        &world,
+        &trajectory,
+        &MissionConfig { sonar_beams: 256, ..MissionConfig::default() },
+        |a| {
+            if a.stream == Stream::Mavlink {
+                frames.push((SIM_EPOCH_UNIX_NS / 1000 + a.t_ns / 1000, a.bytes));
+            }
+        },
+        |_| {},
+    );
+    let mut tlog = Vec::new();
+    for (t, f) in &frames {
+        tlog.extend(t.to_be_bytes());
+        tlog.extend(f);
+    }
+    let dir = std::env::temp_dir().join(format!("oislam-import-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let tlog_path = dir.join("mission.tlog");
+    std::fs::write(&tlog_path, &tlog).unwrap();
+    let rec = dir.join("tlog.oisrec");
+    // Our reader also resynchronises past garbage in front of the log.
+    let mut damaged = vec![0x55, 0xFD, 0x00];
+    damaged.extend(&tlog);
+    let w = RecordWriter::new(std::fs::File::create(&rec).unwrap(), "tlog.oisrec", 0, Default::default()).unwrap();
+    let summary = import_tlog(&damaged[..], w).unwrap();
+    assert_eq!((summary.records, summary.skipped_bytes), (frames.len() as u64, 3));
+    let back = recording_streams(&rec);
+    assert!(back.iter().zip(&frames).all(|((s, t, b), (tf, f))| *s == Stream::Mavlink && *t == tf * 1000 && b == f));
+    let mut ours: BTreeMap<String, u64> = BTreeMap::new();
+    let mut framer = MavlinkFramer::new();
+    for (_, _, b) in &back {
+        framer.push(b);
+        while let Some((_, m)) = framer.next_message() {
+            let name = format!("{m:?}");
+            *ours.entry(name.split('(').next().unwrap().to_string()).or_default() += 1;
+        }
+    }
+    if Command::new("python3").args(["-c", "import pymavlink"]).status().is_ok_and(|s| s.success()) {
+        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/read_tlog.py");
+        let out = Command::new("python3").arg(script).arg(&tlog_path).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        for (name, n) in &ours {
+            assert_eq!(v["counts"][name].as_u64(), Some(*n), "{name}: pymavlink {} vs ours {n}", v["counts"][name]);
+        }
+        let first = v["first"].as_f64().unwrap();
+        assert!((first - frames[0].0 as f64 * 1e-6).abs() < 1e-3, "pymavlink's first timestamp {first}");
+    } else {
+        eprintln!("SKIPPED the pymavlink cross-check: python3 cannot import pymavlink");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_real_oculus_dump_imports_as_the_sonar_stream() {
+    let Some(path) = common::shared_data("oculus/three_pings_8bit.raw") else { return };
+    let dump = std::fs::read(path).unwrap();
+    let mut out = Vec::new();
+    let w = RecordWriter::new(&mut out, "dump", 0, Default::default()).unwrap();
+    let summary = import_oculus_dump(&dump[..], w, 1_000_000_000, 200_000_000).unwrap();
+    assert_eq!((summary.records, summary.skipped_bytes), (3, 0));
+    let mut reader = RecordReader::new(&out[..], "dump");
+    let mut ids = Vec::new();
+    let mut framer = Framer::new();
+    while let Some(r) = reader.next_record().unwrap() {
+        assert_eq!(r.stream, Stream::OculusTcp);
+        assert_eq!(r.t_ns, 1_000_000_000 + ids.len() as u64 * 200_000_000);
+        framer.push(&r.payload);
+        while let Some(f) = framer.next_frame().unwrap() {
+            ids.push(SimplePing::decode(&f).unwrap().ping_id);
+        }
+    }
+    assert_eq!(ids, vec![415_323, 415_324, 415_325]);
+}
