@@ -6,11 +6,10 @@
 use super::{RecordError, RecordWriter, Stream};
 use std::fs::File;
 use std::io::BufWriter;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 pub struct Recorder {
     writer: Option<RecordWriter<BufWriter<File>>>,
-    path: PathBuf,
     flush_interval_ns: u64,
     last_flush_ns: Option<u64>,
     /// Records written and made durable (flushed) so far.
@@ -34,17 +33,12 @@ impl Recorder {
         writer.flush()?;
         Ok(Self {
             writer: Some(writer),
-            path: path.into(),
             flush_interval_ns: (flush_interval_s.clamp(0.001, 1.0) * 1e9) as u64,
             last_flush_ns: None,
             written: 0,
             flushed: 0,
             failure: None,
         })
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
     }
 
     fn fail(&mut self, e: RecordError) {
