@@ -73,7 +73,7 @@ fn keyframe_steps() {
             let t = Instant::now();
             let made = feeder.feed(a.stream, a.t_ns, &a.bytes);
             let ms = t.elapsed().as_secs_f64() * 1e3;
-            if let Some(&k) = made.last() {
+            if let Some(&k) = made.keyframes.last() {
                 steps.push((k, ms));
             }
         },

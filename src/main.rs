@@ -83,6 +83,27 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// The companion on the vehicle: MAVLink to and from ArduSub, the Oculus over Ethernet,
+    /// SLAM, the recorder. Stops on SIGINT/SIGTERM and writes its last state into --out.
+    Run {
+        #[arg(long)]
+        config: PathBuf,
+        #[arg(long, default_value = "out/run")]
+        out: PathBuf,
+        /// Log level: error, warn, info, debug, trace.
+        #[arg(long, default_value = "info")]
+        log: tracing::Level,
+    },
+    /// A recording through the runtime's code path, time from the recording, as fast as the CPU
+    /// allows: the same outputs as `oislam slam`, plus the estimates that would have gone out.
+    Replay {
+        recording: PathBuf,
+        /// Companion configuration (its [slam] section drives SLAM); defaults otherwise.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, default_value = "out/replay")]
+        out: PathBuf,
+    },
     /// The paper's metrics of a TUM trajectory against ground truth.
     Eval { estimate: PathBuf, ground_truth: PathBuf },
     /// Turn other recordings into ours: a MAVLink telemetry log (`.tlog`) or a raw Oculus TCP dump.
@@ -182,6 +203,8 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Import { source } => import(source),
+        Command::Run { config, out, log } => run_companion(&config, &out, log),
+        Command::Replay { recording, config, out } => replay(&recording, config.as_deref(), &out),
         Command::Config { command: ConfigCommand::Check { file } } => {
             let c = CompanionConfig::load(&file)?;
             println!(
@@ -267,6 +290,94 @@ fn import(source: ImportSource) -> Result<()> {
         summary.records,
         out.display(),
         summary.skipped_bytes
+    );
+    Ok(())
+}
+
+fn run_companion(config: &Path, out: &Path, level: tracing::Level) -> Result<()> {
+    tracing_subscriber::fmt().with_max_level(level).with_writer(std::io::stderr).with_target(false).init();
+    let config = CompanionConfig::load(config)?;
+    let summary = oislam::companion::runtime::run(config.clone(), None)?;
+    let rep = report(&summary.run, summary.recording.as_deref().unwrap_or(Path::new("-")), 0.0);
+    write_outputs(&summary.run, &config.slam, &rep, out).with_context(|| format!("writing {}", out.display()))?;
+    std::fs::write(out.join("estimates.csv"), estimates_csv(&summary.estimates))
+        .with_context(|| format!("writing {}", out.display()))?;
+    eprintln!(
+        "{} keyframes, {} estimates sent; recording {}{}; last state in {}",
+        rep.keyframes,
+        summary.estimates.len(),
+        summary.recording.as_ref().map_or("none".into(), |p| p.display().to_string()),
+        summary.recording_failure.map_or(String::new(), |f| format!(" (failed: {f})")),
+        out.display()
+    );
+    Ok(())
+}
+
+fn estimates_csv(estimates: &[oislam::autopilot::output::PositionEstimate]) -> String {
+    let mut s = String::from("time_usec,north,east,depth,yaw,var_north,var_east,var_yaw,reset_counter\n");
+    for e in estimates {
+        let c = &e.planar_covariance;
+        s.push_str(&format!(
+            "{},{:.4},{:.4},{:.3},{:.5},{:.5},{:.5},{:.7},{}\n",
+            e.time_usec,
+            e.north,
+            e.east,
+            e.depth,
+            e.yaw,
+            c[(0, 0)],
+            c[(1, 1)],
+            c[(2, 2)],
+            e.reset_counter
+        ));
+    }
+    s
+}
+
+/// Peak resident memory of this process (Linux), MB.
+fn peak_memory_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    Some(line.split_whitespace().nth(1)?.parse::<f64>().ok()? / 1024.0)
+}
+
+fn replay(recording: &Path, config: Option<&Path>, out: &Path) -> Result<()> {
+    let config = match config {
+        Some(p) => CompanionConfig::load(p)?,
+        None => CompanionConfig::default(),
+    };
+    let size = std::fs::metadata(recording).with_context(|| format!("reading {}", recording.display()))?.len();
+    let bar = ProgressBar::new(size.max(1)).with_style(
+        ProgressStyle::with_template("replay {bar:40} {percent:>3}% {elapsed_precise} eta {eta}")
+            .expect("valid template"),
+    );
+    let start = std::time::Instant::now();
+    let r =
+        oislam::companion::replay::replay_recording(recording, config.clone(), Box::new(WallClock(start)), |off| {
+            bar.set_position(off)
+        })?;
+    bar.finish_and_clear();
+    let wall = start.elapsed().as_secs_f64();
+    for w in &r.run.warnings {
+        eprintln!("warning: {w}");
+    }
+    let rep = report(&r.run, recording, wall);
+    print_metrics(&rep);
+    write_outputs(&r.run, &config.slam, &rep, out).with_context(|| format!("writing {}", out.display()))?;
+    std::fs::write(out.join("estimates.csv"), estimates_csv(&r.estimates))
+        .with_context(|| format!("writing {}", out.display()))?;
+    println!(
+        "{} estimates ({} resets, {} held), {:.1} s of recording in {:.1} s = {:.0}x real time, peak memory {} MB",
+        r.estimates.len(),
+        r.estimate_stats.resets,
+        r.estimate_stats.held_jumps + r.estimate_stats.held_non_finite,
+        rep.duration_s,
+        wall,
+        rep.duration_s / wall.max(1e-9),
+        peak_memory_mb().map_or("?".into(), |m| format!("{m:.0}"))
+    );
+    println!(
+        "wrote keyframes.tum, dead_reckoning.tum, map.csv, graph.g2o, config.toml, report.json, estimates.csv in {}",
+        out.display()
     );
     Ok(())
 }

@@ -32,6 +32,8 @@ pub struct AutopilotConfig {
     /// Which SCALED_PRESSUREn carries the depth sensor (the Bar30 is usually the second baro).
     pub pressure_instance: u8,
     pub water_density: f64,
+    /// Air pressure at the surface, Pa: depth = (pressure - this) / (density g).
+    pub surface_pressure_pa: f64,
     /// Requested rates (MAV_CMD_SET_MESSAGE_INTERVAL), Hz.
     pub attitude_rate_hz: f64,
     pub imu_rate_hz: f64,
@@ -46,6 +48,7 @@ impl Default for AutopilotConfig {
             component_id: 197,
             pressure_instance: 2,
             water_density: 1025.0,
+            surface_pressure_pa: 101_325.0,
             attitude_rate_hz: 25.0,
             imu_rate_hz: 25.0,
             pressure_rate_hz: 10.0,
@@ -104,6 +107,34 @@ impl Default for SonarConfig {
             keepalive_s: 1.0,
             silence_timeout_s: 3.0,
         }
+    }
+}
+
+impl SonarConfig {
+    /// The SimpleFire configuration this section asks for: metres, simple return, 8-bit.
+    pub fn fire(&self) -> crate::sonar::protocol::FireConfig {
+        use crate::sonar::protocol::{FireConfig, flags};
+        let mut f = FireConfig {
+            master_mode: self.master_mode,
+            ping_rate: match self.ping_rate {
+                PingRate::Normal => 0,
+                PingRate::High => 1,
+                PingRate::Highest => 2,
+                PingRate::Low => 3,
+                PingRate::Lowest => 4,
+            },
+            gamma: self.gamma,
+            flags: flags::RANGE_IN_METRES | flags::SIMPLE_RETURN | flags::GAIN_ASSIST,
+            range: self.range_m,
+            gain_percent: self.gain_percent,
+            speed_of_sound: self.speed_of_sound_mps,
+            salinity: self.salinity_ppt,
+            ..FireConfig::default()
+        };
+        if self.beams == 512 {
+            f.flags |= flags::BEAMS_512;
+        }
+        f
     }
 }
 
@@ -182,32 +213,6 @@ fn need(problems: &mut Vec<String>, ok: bool, message: String) {
     }
 }
 
-/// Checks `udpin:ADDR:PORT`-style connection strings.
-fn check_connection(c: &str) -> Result<(), String> {
-    let (scheme, rest) =
-        c.split_once(':').ok_or_else(|| format!("{c:?} has no scheme (udpin:, udpout:, tcpin:, tcpout:, serial:)"))?;
-    match scheme {
-        "udpin" | "udpout" | "tcpin" | "tcpout" => {
-            let (host, port) = rest.rsplit_once(':').ok_or_else(|| format!("{c:?} needs HOST:PORT"))?;
-            if host.is_empty() {
-                return Err(format!("{c:?} has no host"));
-            }
-            port.parse::<u16>().map(|_| ()).map_err(|_| format!("{c:?}: port {port:?} is not 0..=65535"))
-        }
-        "serial" => {
-            let (dev, baud) = rest.rsplit_once(':').ok_or_else(|| format!("{c:?} needs DEVICE:BAUD"))?;
-            if dev.is_empty() {
-                return Err(format!("{c:?} has no device"));
-            }
-            match baud.parse::<u32>() {
-                Ok(b) if (1200..=4_000_000).contains(&b) => Ok(()),
-                _ => Err(format!("{c:?}: baud {baud:?} is not a rate between 1200 and 4000000")),
-            }
-        }
-        other => Err(format!("{c:?}: unknown scheme {other:?} (udpin, udpout, tcpin, tcpout, serial)")),
-    }
-}
-
 impl CompanionConfig {
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let name = path.display().to_string();
@@ -226,7 +231,7 @@ impl CompanionConfig {
     pub fn problems(&self) -> Vec<String> {
         let mut p = Vec::new();
         let a = &self.autopilot;
-        if let Err(e) = check_connection(&a.connection) {
+        if let Err(e) = super::link::Endpoint::parse(&a.connection) {
             p.push(format!("autopilot.connection: {e}"));
         }
         need(
@@ -248,6 +253,11 @@ impl CompanionConfig {
             &mut p,
             (990.0..=1050.0).contains(&a.water_density),
             format!("autopilot.water_density: {} kg/m^3 is not water", a.water_density),
+        );
+        need(
+            &mut p,
+            (80_000.0..=110_000.0).contains(&a.surface_pressure_pa),
+            format!("autopilot.surface_pressure_pa: {} Pa is not air pressure at sea level", a.surface_pressure_pa),
         );
         for (k, v) in [
             ("attitude_rate_hz", a.attitude_rate_hz),

@@ -1,3 +1,12 @@
-//! The companion runtime that runs on the vehicle (`oislam run`). So far: its configuration.
+//! The companion runtime that runs on the vehicle (`oislam run`) and its replay: the
+//! configuration, the deterministic core (SLAM, the autopilot session, the estimate gate), and
+//! the I/O around it (MAVLink transports, the Oculus client, the recorder).
 
 pub mod config;
+pub mod core;
+pub mod estimate;
+pub mod link;
+pub mod replay;
+pub mod runtime;
+pub mod session;
+pub mod sonar_client;

@@ -53,14 +53,19 @@ impl Recorder {
             return self.fail(e);
         }
         self.written += 1;
+        self.flush_if_due(t_ns);
+    }
+
+    /// Flushes when `t_ns` is a flush interval past the last flush (the caller's timer calls
+    /// this when no bytes arrive, so a quiet link still gets its last record flushed).
+    pub fn flush_if_due(&mut self, t_ns: u64) {
         let due = self.last_flush_ns.is_none_or(|last| t_ns.saturating_sub(last) >= self.flush_interval_ns);
-        if due {
+        if due && self.flushed < self.written {
             self.flush(t_ns);
         }
     }
 
-    /// Makes everything written so far durable (the caller's timer also calls this when no
-    /// bytes arrive, so a quiet link still gets its last record flushed).
+    /// Makes everything written so far durable.
     pub fn flush(&mut self, t_ns: u64) {
         let Some(w) = self.writer.as_mut() else { return };
         match w.flush() {

@@ -154,7 +154,7 @@ impl Default for NoiseConfig {
 
 /// Where measured time comes from for the per-stage timings in reports; the algorithms never
 /// read a clock themselves.
-pub trait StageClock {
+pub trait StageClock: Send {
     fn now_s(&self) -> f64;
 }
 

@@ -13,6 +13,8 @@ use crate::geometry::Pose2;
 use crate::record::{GroundTruth, RecordError, RecordReader, Stream};
 use crate::sonar::protocol::Message;
 use crate::sonar::{Framer, PolarImage};
+use mavlink::MavHeader;
+use mavlink::dialects::ardupilotmega::MavMessage;
 use std::path::Path;
 
 /// What a run produced besides the driver's own state.
@@ -47,6 +49,13 @@ impl OfflineRun {
         }
         t
     }
+}
+
+/// What one record gave.
+#[derive(Debug, Default)]
+pub struct Fed {
+    pub keyframes: Vec<usize>,
+    pub messages: Vec<(MavHeader, MavMessage)>,
 }
 
 /// 100 Mbit/s Ethernet between the sonar and the companion.
@@ -89,9 +98,11 @@ impl Feeder {
         }
     }
 
-    /// One record: bytes of `stream` that arrived at `t_ns`. Returns the keyframes it made.
-    pub fn feed(&mut self, stream: Stream, t_ns: u64, payload: &[u8]) -> Vec<usize> {
-        let mut made = Vec::new();
+    /// One record: bytes of `stream` that arrived at `t_ns`. Returns the keyframes it made and
+    /// the MAVLink messages it held.
+    pub fn feed(&mut self, stream: Stream, t_ns: u64, payload: &[u8]) -> Fed {
+        let mut fed = Fed::default();
+        let made = &mut fed.keyframes;
         if t_ns < self.last {
             self.backwards += 1;
         }
@@ -101,7 +112,7 @@ impl Feeder {
         match stream {
             Stream::Mavlink => {
                 self.mavlink.push(payload);
-                while let Some((_, m)) = self.mavlink.next_message() {
+                while let Some((header, m)) = self.mavlink.next_message() {
                     match sample_of(&m) {
                         Some(TelemetrySample::Attitude(a)) => {
                             let t = self.boot.to_monotonic(a.time_boot_s, arrival);
@@ -121,6 +132,7 @@ impl Feeder {
                         }
                         _ => {}
                     }
+                    fed.messages.push((header, m));
                 }
             }
             Stream::OculusTcp => {
@@ -152,7 +164,12 @@ impl Feeder {
             }
             Stream::OculusStatus => {}
         }
-        made
+        fed
+    }
+
+    /// Sonar pings decoded so far.
+    pub fn pings(&self) -> u64 {
+        self.pings
     }
 
     /// Ends the run: the warnings a person should read, and everything produced.

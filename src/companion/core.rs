@@ -1,0 +1,274 @@
+//! The companion's deterministic core: everything `oislam run` does between its sockets. It is
+//! fed what arrived (the same records a recording holds) and the passing of time, and answers
+//! with the bytes to send to the autopilot and the estimate that went out. The live runtime and
+//! `oislam replay` drive the same core; only the source of records and of time differs.
+
+use super::config::CompanionConfig;
+use super::estimate::{Candidate, EstimateStats, EstimateStream};
+use super::session::{AutopilotSession, Notice};
+use crate::autopilot::MavlinkEncoder;
+use crate::autopilot::output::PositionEstimate;
+use crate::geometry::{Mat3, Point2, Pose2, Tangent};
+use crate::overhead::Georeference;
+use crate::record::Stream;
+use crate::slam::driver::StageClock;
+use crate::slam::offline::{Feeder, OfflineRun};
+use crate::sonar::protocol::StatusMessage;
+use mavlink::dialects::ardupilotmega as mav;
+
+/// DVL silence after which the estimate is called degraded.
+const DVL_SILENCE_S: f64 = 2.0;
+/// Not two estimates closer than EKF3's 20 ms ExtNav interval.
+const MIN_ESTIMATE_INTERVAL_S: f64 = 0.02;
+
+/// What one step produced.
+#[derive(Debug, Default)]
+pub struct Step {
+    /// MAVLink 2 frames for the autopilot link, concatenated.
+    pub to_autopilot: Vec<u8>,
+    pub estimate: Option<PositionEstimate>,
+    pub keyframes: Vec<usize>,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct SonarHealth {
+    last_ping: Option<f64>,
+    pinging: bool,
+    temperature_state: u32,
+    transmit_failure: bool,
+}
+
+pub struct Companion {
+    feeder: Feeder,
+    pub session: AutopilotSession,
+    estimates: EstimateStream,
+    encoder: MavlinkEncoder,
+    config: CompanionConfig,
+    /// Where SLAM's origin (the start of dead reckoning) is, NED from the map's georeference.
+    start: Point2,
+    map: Option<Georeference>,
+    depth: Option<f64>,
+    attitude: (f64, f64),
+    keyframe_covariance: Option<Mat3>,
+    sonar: SonarHealth,
+    last_dvl: Option<f64>,
+    dvl_degraded: bool,
+    next_estimate: f64,
+    last_estimate: Option<f64>,
+    now: f64,
+}
+
+impl Companion {
+    pub fn new(config: CompanionConfig, clock: Box<dyn StageClock>) -> Self {
+        let map = config.map.as_ref().map(|m| m.georef);
+        let start =
+            config.map.as_ref().map_or(Point2::new(0.0, 0.0), |m| Point2::new(m.initial_north_m, m.initial_east_m));
+        Self {
+            feeder: Feeder::new(config.slam.clone(), clock),
+            session: AutopilotSession::new(config.autopilot.clone(), map),
+            estimates: EstimateStream::new(config.output.clone()),
+            encoder: MavlinkEncoder::new(),
+            start,
+            map,
+            depth: None,
+            attitude: (0.0, 0.0),
+            keyframe_covariance: None,
+            sonar: SonarHealth::default(),
+            last_dvl: None,
+            dvl_degraded: false,
+            next_estimate: 0.0,
+            last_estimate: None,
+            now: 0.0,
+            config,
+        }
+    }
+
+    /// Bytes of `stream` that arrived at `t_ns` (companion monotonic nanoseconds).
+    pub fn on_record(&mut self, stream: Stream, t_ns: u64, bytes: &[u8]) -> Step {
+        let t = t_ns as f64 * 1e-9;
+        self.now = self.now.max(t);
+        let pings_before = self.feeder.pings();
+        let fed = self.feeder.feed(stream, t_ns, bytes);
+        for (header, message) in &fed.messages {
+            self.session.handle(t, header, message);
+            self.take_telemetry(t, message);
+        }
+        if self.feeder.pings() > pings_before {
+            self.sonar.last_ping = Some(t);
+            if !self.sonar.pinging {
+                self.sonar.pinging = true;
+                self.session.say(Notice::info("oislam: sonar pinging"));
+            }
+        }
+        if stream == Stream::OculusStatus {
+            self.take_sonar_status(bytes);
+        }
+        let mut step = Step { keyframes: fed.keyframes, ..Step::default() };
+        if !step.keyframes.is_empty() {
+            self.keyframe_covariance = self.feeder.slam.latest_covariance();
+            // A new keyframe is news: send it now rather than at the next tick.
+            if self.last_estimate.is_none_or(|l| t - l >= MIN_ESTIMATE_INTERVAL_S) {
+                step.estimate = self.estimate(t);
+            }
+        }
+        self.send(&mut step);
+        step
+    }
+
+    /// Time has passed to `t_ns`: heartbeats, requests, the regular estimate.
+    pub fn on_tick(&mut self, t_ns: u64) -> Step {
+        let t = t_ns as f64 * 1e-9;
+        self.now = self.now.max(t);
+        let mut step = Step::default();
+        if let Some(l) = self.sonar.last_ping
+            && self.sonar.pinging
+            && t - l > self.config.sonar.silence_timeout_s
+        {
+            self.sonar.pinging = false;
+            self.session.say(Notice::warning(format!("oislam: sonar silent for {:.0} s", t - l)));
+        }
+        if let Some(l) = self.last_dvl
+            && !self.dvl_degraded
+            && t - l > DVL_SILENCE_S
+        {
+            self.dvl_degraded = true;
+            self.session.say(Notice::warning("oislam: estimate degraded, no DVL"));
+        }
+        if t >= self.next_estimate {
+            let period = 1.0 / self.config.output.rate_hz;
+            self.next_estimate = if t - self.next_estimate > period { t + period } else { self.next_estimate + period };
+            if self.last_estimate.is_none_or(|l| t - l >= MIN_ESTIMATE_INTERVAL_S) {
+                step.estimate = self.estimate(t);
+            }
+        }
+        self.send(&mut step);
+        step
+    }
+
+    fn send(&mut self, step: &mut Step) {
+        let Some(sys) = self.session.system_id() else { return };
+        let comp = self.session.component_id();
+        let mut messages = self.session.poll(self.now);
+        if let Some(e) = &step.estimate {
+            messages.push(e.message());
+        }
+        for m in &messages {
+            step.to_autopilot.extend(self.encoder.encode_message((sys, comp), m));
+        }
+    }
+
+    fn take_telemetry(&mut self, t: f64, message: &mav::MavMessage) {
+        let a = &self.config.autopilot;
+        let pressure_hpa = match (a.pressure_instance, message) {
+            (1, mav::MavMessage::SCALED_PRESSURE(p)) => Some(p.press_abs),
+            (2, mav::MavMessage::SCALED_PRESSURE2(p)) => Some(p.press_abs),
+            (3, mav::MavMessage::SCALED_PRESSURE3(p)) => Some(p.press_abs),
+            _ => None,
+        };
+        if let Some(p) = pressure_hpa.filter(|p| p.is_finite()) {
+            self.depth = Some(((p as f64 * 100.0 - a.surface_pressure_pa) / (a.water_density * 9.80665)).max(0.0));
+        }
+        match message {
+            mav::MavMessage::ATTITUDE(m) if m.roll.is_finite() && m.pitch.is_finite() => {
+                self.attitude = (m.roll as f64, m.pitch as f64)
+            }
+            mav::MavMessage::VISION_POSITION_DELTA(_) | mav::MavMessage::VISION_SPEED_ESTIMATE(_) => {
+                self.last_dvl = Some(t);
+                if self.dvl_degraded {
+                    self.dvl_degraded = false;
+                    self.session.say(Notice::info("oislam: DVL back"));
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn take_sonar_status(&mut self, bytes: &[u8]) {
+        let Ok(status) = StatusMessage::decode(bytes) else {
+            self.session.say(Notice::log(format!("sonar status datagram of {} bytes ignored", bytes.len())));
+            return;
+        };
+        let temperature = status.temperature_state();
+        if temperature != self.sonar.temperature_state {
+            self.session.say(match temperature {
+                0 => Notice::info("oislam: sonar temperature ok"),
+                1 => Notice::warning("oislam: sonar overheating, reduced ping rate"),
+                _ => Notice::warning("oislam: sonar over max temperature, stopped"),
+            });
+            self.sonar.temperature_state = temperature;
+        }
+        if status.transmit_failure() != self.sonar.transmit_failure {
+            self.sonar.transmit_failure = status.transmit_failure();
+            self.session.say(if self.sonar.transmit_failure {
+                Notice::warning("oislam: sonar transmit failure")
+            } else {
+                Notice::info("oislam: sonar transmitting again")
+            });
+        }
+    }
+
+    /// Offset of the map's georeference in the EKF origin's NED frame.
+    fn origin_offset(&self) -> Point2 {
+        match (self.map, self.session.origin()) {
+            (Some(map), Some(o)) => {
+                Georeference { latitude_deg: o.latitude_deg, longitude_deg: o.longitude_deg, x_axis_heading_deg: 0.0 }
+                    .geodetic_to_ned(map.latitude_deg, map.longitude_deg)
+            }
+            _ => Point2::new(0.0, 0.0),
+        }
+    }
+
+    fn estimate(&mut self, t: f64) -> Option<PositionEstimate> {
+        if !self.session.ready_for_estimates(t) {
+            return None;
+        }
+        let slam = &self.feeder.slam;
+        let dr = slam.dead_reckoning.pose_at(t)?;
+        let (pose, base_cov, since) = match slam.estimate_at(t) {
+            Some(p) => {
+                let kf = slam.keyframes.last()?;
+                let cov = self.keyframe_covariance.unwrap_or_else(|| prior_covariance(&self.config));
+                (p, cov, kf.dead_reckoning.between(&dr).translation().norm())
+            }
+            None => (dr, prior_covariance(&self.config), dr.translation().norm()),
+        };
+        // Dead reckoning since the last keyframe widens the keyframe's marginal.
+        let s = self.config.slam.noise.odometry_sigmas;
+        let per_keyframe = since / self.config.slam.keyframe.translation_m.max(0.1);
+        let growth = Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2])) * per_keyframe;
+        let offset = self.start + self.origin_offset();
+        let candidate = Candidate {
+            t,
+            pose: Pose2::new(pose.x + offset.x, pose.y + offset.y, pose.yaw),
+            dead_reckoning: dr,
+            covariance: base_cov + growth,
+            depth: self.depth.unwrap_or(0.0),
+            roll: self.attitude.0,
+            pitch: self.attitude.1,
+        };
+        let e = self.estimates.next(candidate);
+        if e.is_some() {
+            self.last_estimate = Some(t);
+        }
+        e
+    }
+
+    pub fn estimate_stats(&self) -> EstimateStats {
+        self.estimates.stats
+    }
+
+    /// Log lines and operator messages since the last call.
+    pub fn take_notices(&mut self) -> Vec<Notice> {
+        std::mem::take(&mut self.session.notices)
+    }
+
+    /// Ends the run: what `oislam slam` would have produced from the same records.
+    pub fn finish(self, warnings: Vec<String>) -> OfflineRun {
+        self.feeder.finish(warnings)
+    }
+}
+
+fn prior_covariance(config: &CompanionConfig) -> Mat3 {
+    let s = config.slam.noise.prior_sigmas;
+    Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2]))
+}

@@ -1,0 +1,247 @@
+//! `oislam run`: tokio tasks for the autopilot link, the sonar client and a 50 Hz ticker feed
+//! one bounded channel; the core (recorder, SLAM, session, estimate gate) runs on its own
+//! thread and answers through a bounded channel to the link. SIGINT or SIGTERM stops the tasks,
+//! after which the core drains what is queued, closes the recording and writes its last state.
+
+use super::config::CompanionConfig;
+use super::core::{Companion, Step};
+use super::link::{Endpoint, run_autopilot_link};
+use super::session::Notice;
+use super::sonar_client::run_sonar_client;
+use crate::autopilot::output::PositionEstimate;
+use crate::record::{Recorder, Stream};
+use crate::slam::driver::StageClock;
+use crate::slam::offline::OfflineRun;
+use mavlink::dialects::ardupilotmega::MavSeverity;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use thiserror::Error;
+use tokio::sync::{mpsc, watch};
+
+#[derive(Debug, Error)]
+pub enum RuntimeError {
+    #[error("autopilot.connection: {0}")]
+    Endpoint(String),
+    #[error("starting the runtime: {0}")]
+    Start(std::io::Error),
+    #[error("the core thread failed")]
+    Core,
+}
+
+/// The companion's monotonic clock: nanoseconds since the process started the runtime. Every
+/// time stamp in a live recording is on it.
+#[derive(Debug, Clone)]
+pub struct Clock(Arc<Instant>);
+
+impl Clock {
+    pub fn start() -> Self {
+        Self(Arc::new(Instant::now()))
+    }
+    pub fn now_ns(&self) -> u64 {
+        self.0.elapsed().as_nanos() as u64
+    }
+}
+
+impl StageClock for Clock {
+    fn now_s(&self) -> f64 {
+        self.now_ns() as f64 * 1e-9
+    }
+}
+
+/// What the I/O tasks hand to the core.
+#[derive(Debug)]
+pub enum Input {
+    Record { stream: Stream, t_ns: u64, bytes: Vec<u8> },
+    Tick(u64),
+}
+
+/// The core's period when nothing arrives: heartbeats, estimates at their rate, flushes.
+const TICK: Duration = Duration::from_millis(20);
+
+/// What a run leaves behind.
+pub struct RunSummary {
+    pub run: OfflineRun,
+    pub estimates: Vec<PositionEstimate>,
+    pub recording: Option<PathBuf>,
+    pub recording_failure: Option<String>,
+    pub dropped_to_autopilot: u64,
+}
+
+/// Runs until SIGINT or SIGTERM (or `stop` turning true, for in-process use).
+pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Result<RunSummary, RuntimeError> {
+    let endpoint = Endpoint::parse(&config.autopilot.connection).map_err(RuntimeError::Endpoint)?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(RuntimeError::Start)?;
+    let clock = Clock::start();
+    let (to_core, from_io) = mpsc::channel::<Input>(4096);
+    let (to_link, from_core) = mpsc::channel::<Vec<u8>>(256);
+    let (shutdown_tx, shutdown) = watch::channel(false);
+
+    let core = {
+        let config = config.clone();
+        let clock = clock.clone();
+        std::thread::Builder::new()
+            .name("oislam-core".into())
+            .spawn(move || core_loop(config, clock, from_io, to_link))
+            .map_err(RuntimeError::Start)?
+    };
+    rt.block_on(async {
+        let link =
+            tokio::spawn(run_autopilot_link(endpoint, clock.clone(), to_core.clone(), from_core, shutdown.clone()));
+        let sonar =
+            tokio::spawn(run_sonar_client(config.sonar.clone(), clock.clone(), to_core.clone(), shutdown.clone()));
+        let ticker = {
+            let (to_core, clock, mut shutdown) = (to_core.clone(), clock.clone(), shutdown.clone());
+            tokio::spawn(async move {
+                let mut tick = tokio::time::interval(TICK);
+                tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+                loop {
+                    tokio::select! {
+                        _ = tick.tick() => if to_core.send(Input::Tick(clock.now_ns())).await.is_err() { return },
+                        _ = shutdown.changed() => return,
+                    }
+                }
+            })
+        };
+        drop(to_core);
+        wait_for_stop(stop).await;
+        tracing::info!("stopping");
+        let _ = shutdown_tx.send(true);
+        for task in [link, sonar, ticker] {
+            let _ = tokio::time::timeout(Duration::from_secs(2), task).await;
+        }
+    });
+    // Tasks still blocked (a serial read) are dropped with the runtime; the core then sees the
+    // channel close.
+    rt.shutdown_timeout(Duration::from_secs(1));
+    core.join().map_err(|_| RuntimeError::Core)
+}
+
+async fn wait_for_stop(stop: Option<watch::Receiver<bool>>) {
+    let external = async move {
+        match stop {
+            Some(mut s) => {
+                while !*s.borrow_and_update() {
+                    if s.changed().await.is_err() {
+                        return;
+                    }
+                }
+            }
+            None => std::future::pending().await,
+        }
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term => {}
+        _ = external => {}
+    }
+}
+
+fn log(notice: &Notice) {
+    match notice.severity {
+        MavSeverity::MAV_SEVERITY_DEBUG => tracing::debug!("{}", notice.text),
+        MavSeverity::MAV_SEVERITY_INFO | MavSeverity::MAV_SEVERITY_NOTICE => tracing::info!("{}", notice.text),
+        _ => tracing::warn!("{}", notice.text),
+    }
+}
+
+fn recording_path(dir: &Path) -> PathBuf {
+    let unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+    dir.join(format!("oislam-{}.oisrec", unix.as_secs()))
+}
+
+fn start_recorder(config: &CompanionConfig) -> (Option<Recorder>, Option<PathBuf>, Option<String>) {
+    let dir = Path::new(&config.recorder.directory);
+    let path = recording_path(dir);
+    let unix_ns = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default().as_nanos();
+    let mut meta = serde_json::Map::new();
+    meta.insert("source".into(), "oislam run".into());
+    meta.insert("config".into(), serde_json::to_value(config).unwrap_or_default());
+    let created = std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display())).and_then(|_| {
+        Recorder::create(&path, unix_ns as u64, meta, config.recorder.flush_interval_s).map_err(|e| e.to_string())
+    });
+    match created {
+        Ok(r) => {
+            tracing::info!(recording = %path.display(), "recording");
+            (Some(r), Some(path), None)
+        }
+        Err(e) => {
+            tracing::warn!("not recording: {e}");
+            (None, None, Some(e))
+        }
+    }
+}
+
+fn core_loop(
+    config: CompanionConfig,
+    clock: Clock,
+    mut from_io: mpsc::Receiver<Input>,
+    to_link: mpsc::Sender<Vec<u8>>,
+) -> RunSummary {
+    let (mut recorder, recording, mut recording_failure) = start_recorder(&config);
+    let mut companion = Companion::new(config, Box::new(clock.clone()));
+    if let Some(e) = &recording_failure {
+        companion.session.say(Notice::warning(format!("oislam: not recording: {e}")));
+    }
+    let mut estimates = Vec::new();
+    let mut dropped = 0u64;
+    let mut last_t = 0;
+    while let Some(input) = from_io.blocking_recv() {
+        let step: Step = match input {
+            Input::Record { stream, t_ns, bytes } => {
+                last_t = t_ns;
+                if let Some(r) = recorder.as_mut() {
+                    r.write(stream, t_ns, &bytes);
+                }
+                companion.on_record(stream, t_ns, &bytes)
+            }
+            Input::Tick(t_ns) => {
+                last_t = t_ns;
+                if let Some(r) = recorder.as_mut() {
+                    r.flush_if_due(t_ns);
+                }
+                companion.on_tick(t_ns)
+            }
+        };
+        if recording_failure.is_none()
+            && let Some(f) = recorder.as_ref().and_then(|r| r.failure.clone())
+        {
+            companion.session.say(Notice::warning(format!("oislam: recording stopped: {f}")));
+            recording_failure = Some(f);
+        }
+        if !step.to_autopilot.is_empty() && to_link.try_send(step.to_autopilot).is_err() {
+            dropped += 1;
+        }
+        estimates.extend(step.estimate);
+        for n in companion.take_notices() {
+            log(&n);
+        }
+    }
+    if let Some(r) = recorder.take()
+        && let Some(f) = r.close(last_t)
+    {
+        recording_failure.get_or_insert(f);
+    }
+    RunSummary {
+        run: companion.finish(Vec::new()),
+        estimates,
+        recording,
+        recording_failure,
+        dropped_to_autopilot: dropped,
+    }
+}
