@@ -295,7 +295,13 @@ fn import(source: ImportSource) -> Result<()> {
 }
 
 fn run_companion(config: &Path, out: &Path, level: tracing::Level) -> Result<()> {
-    tracing_subscriber::fmt().with_max_level(level).with_writer(std::io::stderr).with_target(false).init();
+    use std::io::IsTerminal;
+    tracing_subscriber::fmt()
+        .with_max_level(level)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_target(false)
+        .init();
     let config = CompanionConfig::load(config)?;
     let summary = oislam::companion::runtime::run(config.clone(), None)?;
     let rep = report(&summary.run, summary.recording.as_deref().unwrap_or(Path::new("-")), 0.0);

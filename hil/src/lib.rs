@@ -2,4 +2,7 @@
 //! their real protocols and driven by the simulator, so that the unchanged `oislam` binary can
 //! be tested without a vehicle in the water.
 
+pub mod ardusub;
+pub mod faults;
 pub mod oculus;
+pub mod serve;

@@ -2,9 +2,15 @@
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use oislam::sim::vehicle::{Vehicle, VehicleLimits};
 use oislam::sim::{MissionConfig, resolve_trajectory, resolve_world};
+use oislam::sim::{Trajectory, World};
+use oislam_hil::ardusub::parse_params;
+use oislam_hil::faults::FaultScenario;
 use oislam_hil::oculus::{Endpoints, SonarEmulator};
+use oislam_hil::serve::{ServeOptions, ServeReport, ServeSockets, serve};
 use std::net::{SocketAddr, TcpListener, UdpSocket};
+use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
 #[derive(Parser)]
@@ -16,6 +22,46 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The whole vehicle: an emulated ArduSub on MAVLink and an emulated M750d, driven by the
+    /// simulated mission, with timed faults; a report at the end.
+    Serve {
+        #[arg(long, default_value = "val-marina")]
+        world: String,
+        #[arg(long, default_value = "fly-through-lr")]
+        trajectory: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Mission seconds per second of wall clock.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Stop after this many mission seconds (default: the whole trajectory).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// MAVLink TCP server, as SITL's SERIAL0 (the companion connects with tcpout:).
+        #[arg(long, default_value = "127.0.0.1:5760")]
+        mavlink_tcp: SocketAddr,
+        /// Also send MAVLink over UDP to this address (the companion listens with udpin:).
+        #[arg(long)]
+        mavlink_udp_to: Option<SocketAddr>,
+        /// The emulated sonar's TCP data port.
+        #[arg(long, default_value = "127.0.0.1:52100")]
+        sonar_tcp: SocketAddr,
+        /// Where its status datagrams go.
+        #[arg(long, default_value = "127.0.0.1:52102")]
+        sonar_status_to: SocketAddr,
+        /// Fault scenario (TOML); `default` for one of each kind spread over the mission.
+        #[arg(long)]
+        faults: Option<String>,
+        /// ArduSub parameters the emulated autopilot holds (NAME,VALUE file).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Write a companion configuration for these endpoints and this mission here.
+        #[arg(long)]
+        companion_config: Option<PathBuf>,
+        /// Where the report goes (JSON); it is also summarised on stdout.
+        #[arg(long, default_value = "hil-report.json")]
+        report: PathBuf,
+    },
     /// An emulated Oculus M750d: status on UDP, data on TCP, images at the simulated pose.
     Sonar {
         #[arg(long, default_value = "val-marina")]
@@ -48,6 +94,71 @@ fn main() -> std::process::ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Serve {
+            world,
+            trajectory,
+            seed,
+            speed,
+            duration,
+            mavlink_tcp,
+            mavlink_udp_to,
+            sonar_tcp,
+            sonar_status_to,
+            faults,
+            params,
+            companion_config,
+            report,
+        } => {
+            anyhow::ensure!(speed > 0.0 && speed <= 100.0, "--speed {speed} must be in (0, 100]");
+            let world = resolve_world(&world)?;
+            let trajectory = resolve_trajectory(&trajectory, &world, seed)?;
+            let config = MissionConfig { seed, ..MissionConfig::default() };
+            let length_s = duration.unwrap_or(trajectory.length() / trajectory.speed_mps);
+            let faults = match faults.as_deref() {
+                None => FaultScenario::default(),
+                Some("default") => FaultScenario::default_for(length_s),
+                Some(path) => FaultScenario::load(Path::new(path)).map_err(anyhow::Error::msg)?,
+            };
+            let params_text = match &params {
+                Some(p) => std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+                None => DEFAULT_PARAMS.to_string(),
+            };
+            let params = parse_params(&params_text).map_err(anyhow::Error::msg)?;
+            let tcp = TcpListener::bind(mavlink_tcp).with_context(|| format!("binding {mavlink_tcp}"))?;
+            let udp = match mavlink_udp_to {
+                Some(to) => Some((UdpSocket::bind("127.0.0.1:0")?, to)),
+                None => None,
+            };
+            let sonar = Endpoints {
+                data: TcpListener::bind(sonar_tcp).with_context(|| format!("binding {sonar_tcp}"))?,
+                status: UdpSocket::bind("0.0.0.0:0")?,
+                status_to: sonar_status_to,
+            };
+            let (mav_addr, sonar_addr) = (tcp.local_addr()?, sonar.data.local_addr()?);
+            if let Some(path) = &companion_config {
+                let text = companion_config_text(&world, &trajectory, mav_addr, sonar_addr, sonar_status_to);
+                std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+            }
+            println!("mavlink tcp {mav_addr} sonar tcp {sonar_addr} status to udp {sonar_status_to}");
+            use std::io::Write as _;
+            std::io::stdout().flush()?;
+            let sockets = ServeSockets { mavlink_tcp: Some(tcp), mavlink_udp: udp, sonar };
+            let options = ServeOptions { speed, duration_s: duration, faults, params };
+            let r = serve(world, &trajectory, config, options, sockets, &AtomicBool::new(false))?;
+            std::fs::write(&report, serde_json::to_string_pretty(&r)?)
+                .with_context(|| format!("writing {}", report.display()))?;
+            let mut csv = String::from("wall_s,sim_s,north,east,yaw,true_north,true_east,reset_counter\n");
+            for e in &r.estimates {
+                csv.push_str(&format!(
+                    "{:.4},{:.3},{:.3},{:.3},{:.4},{:.3},{:.3},{}\n",
+                    e.wall_s, e.sim_s, e.north, e.east, e.yaw, e.true_north, e.true_east, e.reset_counter
+                ));
+            }
+            let csv_path = report.with_extension("estimates.csv");
+            std::fs::write(&csv_path, csv).with_context(|| format!("writing {}", csv_path.display()))?;
+            print_report(&r);
+            Ok(())
+        }
         Command::Sonar { world, trajectory, seed, speed, tcp, status_to } => {
             anyhow::ensure!(speed > 0.0 && speed <= 100.0, "--speed {speed} must be in (0, 100]");
             let world = resolve_world(&world)?;
@@ -65,5 +176,69 @@ fn run(cli: Cli) -> Result<()> {
             SonarEmulator::new(world, &trajectory, config, speed).serve(&endpoints, &AtomicBool::new(false))?;
             Ok(())
         }
+    }
+}
+
+const DEFAULT_PARAMS: &str = include_str!("../../firmware-params/ardusub-4.5-extnav.params");
+
+/// A companion configuration that talks to this run: the autopilot on its TCP port, the sonar
+/// at its data port, the map georeferenced as the world, the dive starting where the mission does.
+fn companion_config_text(
+    world: &World,
+    trajectory: &Trajectory,
+    mavlink: SocketAddr,
+    sonar: SocketAddr,
+    status: SocketAddr,
+) -> String {
+    let start = world.georef.local_to_ned(Vehicle::new(trajectory, VehicleLimits::default()).state.pose.translation());
+    format!(
+        "# Written by oislam-hil serve for this run.\n\
+         [autopilot]\nconnection = \"tcpout:{mavlink}\"\n\n\
+         [sonar]\naddress = \"{}\"\ndata_port = {}\nstatus_port = {}\n\n\
+         [map]\ninitial_north_m = {:.3}\ninitial_east_m = {:.3}\ninitial_heading_deg = 0.0\n\n\
+         [map.georef]\nlatitude_deg = {}\nlongitude_deg = {}\nx_axis_heading_deg = {}\n\n\
+         [recorder]\ndirectory = \"recordings\"\n",
+        sonar.ip(),
+        sonar.port(),
+        status.port(),
+        start.x,
+        start.y,
+        world.georef.latitude_deg,
+        world.georef.longitude_deg,
+        world.georef.x_axis_heading_deg,
+    )
+}
+
+fn print_report(r: &ServeReport) {
+    println!(
+        "{:.0} s of mission in {:.0} s: {} estimates at {:.1} Hz (largest gap {:.2} s), latency after ping p50 {:.0} ms p95 {:.0} ms",
+        r.mission_s,
+        r.wall_s,
+        r.estimates_received,
+        r.estimate_rate_hz,
+        r.estimate_gaps_s.max,
+        r.latency_after_ping_ms.p50,
+        r.latency_after_ping_ms.p95
+    );
+    println!(
+        "error against truth: MAE {:.2} m, RMSE {:.2} m, max {:.2} m; {} resets; EKF rejected {} (non-finite {}, time {}, sender {}, frames {})",
+        r.position_mae_m,
+        r.position_rmse_m,
+        r.position_max_m,
+        r.ekf.resets,
+        r.ekf.rejected_non_finite + r.ekf.rejected_time_not_increasing + r.ekf.rejected_sender + r.ekf.rejected_frames,
+        r.ekf.rejected_non_finite,
+        r.ekf.rejected_time_not_increasing,
+        r.ekf.rejected_sender,
+        r.ekf.rejected_frames
+    );
+    for f in &r.faults {
+        println!(
+            "fault {:?} at {:.0} s for {:.0} s: recovered after {}",
+            f.fault.kind,
+            f.fault.at_s,
+            f.fault.duration_s,
+            f.recovered_after_s.map_or("never".into(), |s| format!("{s:.2} s"))
+        );
     }
 }

@@ -6,7 +6,7 @@
 
 use oislam::sim::mission::{MissionConfig, ping_message, status_message};
 use oislam::sim::sonar::{AcousticScene, PingGeometry, SonarSynthesizer, speed_of_sound};
-use oislam::sim::vehicle::{Vehicle, VehicleLimits};
+use oislam::sim::vehicle::{Vehicle, VehicleLimits, VehicleState};
 use oislam::sim::{Trajectory, World};
 use oislam::sonar::protocol::{FireConfig, Layout, Message, MessageHeader, SimpleFire, msg_id};
 use oislam::sonar::{Framer, M750D_DEVICE_ID};
@@ -63,38 +63,59 @@ pub struct Endpoints {
     pub status_to: SocketAddr,
 }
 
-pub struct SonarEmulator {
+/// What the sonar is told to do wrong, by the fault scenario.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SonarFaults {
+    /// No pings or dummies.
+    pub silent: bool,
+    /// Status bits or'ed into the broadcast (1 << 14 overheat, 1 << 16 transmit failure).
+    pub status_bits: u32,
+}
+
+/// What happened in one turn, for the run's report.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SonarEvents {
+    pub pings_sent: u32,
+    pub fires_received: u32,
+    pub client_connected: bool,
+}
+
+/// The device itself, stepped by whoever owns the simulated vehicle: one client at a time on
+/// the data port, like the real one.
+pub struct SonarDevice {
     world: World,
-    vehicle: Vehicle,
     config: MissionConfig,
     scene: AcousticScene,
     rng: ChaCha8Rng,
     pub state: SonarState,
-    /// Mission seconds per wall-clock second.
-    speed: f64,
     sound_speed: f64,
+    client: Option<(TcpStream, SocketAddr, Framer, Vec<u8>)>,
+    next_status: f64,
+    next_dummy: f64,
+    next_ping: f64,
 }
 
-impl SonarEmulator {
-    pub fn new(world: World, trajectory: &Trajectory, config: MissionConfig, speed: f64) -> Self {
+impl SonarDevice {
+    pub fn new(world: World, config: MissionConfig, water_depth_m: f64) -> Self {
         let scene = AcousticScene::of_mission(&world, &config.sonar);
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
         rng.set_stream(2);
-        let sound_speed = speed_of_sound(config.sonar.water_temperature_c, 35.0, trajectory.depth_m);
+        let sound_speed = speed_of_sound(config.sonar.water_temperature_c, 35.0, water_depth_m);
         Self {
-            vehicle: Vehicle::new(trajectory, VehicleLimits::default()),
             world,
             config,
             scene,
             rng,
             state: SonarState { fire: None, next_ping_id: 1, fires_received: 0 },
-            speed,
             sound_speed,
+            client: None,
+            next_status: 0.0,
+            next_dummy: 0.0,
+            next_ping: 0.0,
         }
     }
 
-    fn ping_bytes(&mut self, fire: &FireConfig, layout: Layout) -> Vec<u8> {
-        let s = self.vehicle.state;
+    fn ping_bytes(&mut self, fire: &FireConfig, layout: Layout, s: &VehicleState) -> Vec<u8> {
         let geometry = PingGeometry {
             pose: self.config.mounting.sonar_pose(&s.pose),
             depth_m: s.depth + self.config.mounting.z_m,
@@ -105,98 +126,141 @@ impl SonarEmulator {
         let image = synth.synthesize(&self.scene, &geometry, &mut self.rng);
         let heading = self.world.georef.x_axis_heading_deg.to_radians();
         let uptime = s.t + self.config.autopilot_uptime_s;
-        let ping = ping_message(fire, layout, self.state.next_ping_id, uptime, self.sound_speed, &image, &s, heading);
+        let ping = ping_message(fire, layout, self.state.next_ping_id, uptime, self.sound_speed, &image, s, heading);
         self.state.next_ping_id = self.state.next_ping_id.wrapping_add(1);
         ping.encode()
     }
 
-    /// Serves until `stop` is set or the trajectory ends. One client at a time, like the
-    /// device's data port.
+    /// Drops the data connection, as a sonar reboot or a cable fault would.
+    pub fn reset_connection(&mut self) {
+        self.client = None;
+    }
+
+    /// One turn at simulation time `sim_t` with the vehicle in state `s`.
+    pub fn turn(
+        &mut self,
+        sim_t: f64,
+        s: &VehicleState,
+        endpoints: &Endpoints,
+        faults: SonarFaults,
+    ) -> io::Result<SonarEvents> {
+        let mut events = SonarEvents::default();
+        if self.client.is_none()
+            && let Ok((stream, peer)) = endpoints.data.accept()
+        {
+            stream.set_nonblocking(true)?;
+            stream.set_nodelay(true)?;
+            self.client = Some((stream, peer, Framer::new(), Vec::new()));
+            events.client_connected = true;
+        }
+        if sim_t >= self.next_status {
+            self.next_status = sim_t + 1.0;
+            let mut status = status_message(faults.status_bits);
+            status.connected_ip_addr = match self.client.as_ref().map(|c| c.1.ip()) {
+                Some(std::net::IpAddr::V4(ip)) => ip.octets(),
+                _ => [0; 4],
+            };
+            // A lost datagram is what UDP does; the next one follows in a second.
+            let _ = endpoints.status.send_to(&status.encode(), endpoints.status_to);
+        }
+        let mut drop_client = false;
+        let mut outgoing = Vec::new();
+        if let Some((stream, _, framer, _)) = self.client.as_mut() {
+            let mut buf = [0u8; 4096];
+            match stream.read(&mut buf) {
+                Ok(0) => drop_client = true,
+                Ok(n) => framer.push(&buf[..n]),
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
+                Err(_) => drop_client = true,
+            }
+            loop {
+                match framer.next_frame() {
+                    Ok(Some(frame)) => {
+                        if let Ok(m) = Message::decode(&frame) {
+                            if matches!(m, Message::SimpleFire(_)) {
+                                events.fires_received += 1;
+                            }
+                            self.state.handle(&m);
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(_) => continue,
+                }
+            }
+        }
+        if self.client.is_some() && !faults.silent {
+            match (self.state.fire, self.state.ping_interval(self.sound_speed)) {
+                (Some((fire, layout)), Some(interval)) if sim_t >= self.next_ping => {
+                    self.next_ping = sim_t + interval;
+                    outgoing = self.ping_bytes(&fire, layout, s);
+                    events.pings_sent += 1;
+                }
+                (Some(_), None) if sim_t >= self.next_dummy => {
+                    self.next_dummy = sim_t + 1.0;
+                    MessageHeader { src_device_id: M750D_DEVICE_ID, msg_id: msg_id::DUMMY, ..Default::default() }
+                        .encode(&mut outgoing);
+                }
+                _ => {}
+            }
+        }
+        if let Some((stream, _, _, out)) = self.client.as_mut() {
+            out.extend(outgoing);
+            // Write what the socket takes now; the rest waits for the next turn.
+            while !out.is_empty() {
+                match stream.write(out) {
+                    Ok(0) => {
+                        drop_client = true;
+                        break;
+                    }
+                    Ok(n) => {
+                        out.drain(..n);
+                    }
+                    Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
+                    Err(_) => {
+                        drop_client = true;
+                        break;
+                    }
+                }
+            }
+        }
+        if drop_client {
+            self.client = None;
+        }
+        Ok(events)
+    }
+}
+
+/// The sonar alone, flying its own copy of the trajectory in real time (or `speed` times it).
+pub struct SonarEmulator {
+    vehicle: Vehicle,
+    pub device: SonarDevice,
+    step_s: f64,
+    speed: f64,
+}
+
+impl SonarEmulator {
+    pub fn new(world: World, trajectory: &Trajectory, config: MissionConfig, speed: f64) -> Self {
+        let step_s = config.step_s;
+        Self {
+            vehicle: Vehicle::new(trajectory, VehicleLimits::default()),
+            device: SonarDevice::new(world, config, trajectory.depth_m),
+            step_s,
+            speed,
+        }
+    }
+
+    /// Serves until `stop` is set or the trajectory ends.
     pub fn serve(&mut self, endpoints: &Endpoints, stop: &AtomicBool) -> io::Result<()> {
         endpoints.data.set_nonblocking(true)?;
         let start = Instant::now();
-        let mut client: Option<(TcpStream, SocketAddr, Framer, Vec<u8>)> = None;
-        let (mut next_status, mut next_dummy, mut next_ping) = (0.0, 0.0, 0.0);
         let mut sim_t = 0.0;
         while !stop.load(Ordering::Relaxed) && !self.vehicle.finished() {
             let now = start.elapsed().as_secs_f64() * self.speed;
             while sim_t < now {
-                self.vehicle.step(self.config.step_s);
-                sim_t += self.config.step_s;
+                self.vehicle.step(self.step_s);
+                sim_t += self.step_s;
             }
-            if client.is_none()
-                && let Ok((stream, peer)) = endpoints.data.accept()
-            {
-                stream.set_nonblocking(true)?;
-                stream.set_nodelay(true)?;
-                client = Some((stream, peer, Framer::new(), Vec::new()));
-            }
-            if sim_t >= next_status {
-                next_status += 1.0;
-                let mut status = status_message(0);
-                status.connected_ip_addr = match client.as_ref().map(|c| c.1.ip()) {
-                    Some(std::net::IpAddr::V4(ip)) => ip.octets(),
-                    _ => [0; 4],
-                };
-                // A lost datagram is what UDP does; the next one follows in a second.
-                let _ = endpoints.status.send_to(&status.encode(), endpoints.status_to);
-            }
-            let mut drop_client = false;
-            if let Some((stream, _, framer, out)) = client.as_mut() {
-                let mut buf = [0u8; 4096];
-                match stream.read(&mut buf) {
-                    Ok(0) => drop_client = true,
-                    Ok(n) => framer.push(&buf[..n]),
-                    Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
-                    Err(_) => drop_client = true,
-                }
-                loop {
-                    match framer.next_frame() {
-                        Ok(Some(frame)) => {
-                            if let Ok(m) = Message::decode(&frame) {
-                                self.state.handle(&m);
-                            }
-                        }
-                        Ok(None) => break,
-                        Err(_) => continue,
-                    }
-                }
-                match (self.state.fire, self.state.ping_interval(self.sound_speed)) {
-                    (Some((fire, layout)), Some(interval)) if sim_t >= next_ping => {
-                        next_ping = sim_t + interval;
-                        let bytes = self.ping_bytes(&fire, layout);
-                        out.extend(bytes);
-                    }
-                    (Some(_), None) if sim_t >= next_dummy => {
-                        next_dummy = sim_t + 1.0;
-                        let mut b = Vec::new();
-                        MessageHeader { src_device_id: M750D_DEVICE_ID, msg_id: msg_id::DUMMY, ..Default::default() }
-                            .encode(&mut b);
-                        out.extend(b);
-                    }
-                    _ => {}
-                }
-                // Write what the socket takes now; the rest waits for the next turn.
-                while !out.is_empty() {
-                    match stream.write(out) {
-                        Ok(0) => {
-                            drop_client = true;
-                            break;
-                        }
-                        Ok(n) => {
-                            out.drain(..n);
-                        }
-                        Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
-                        Err(_) => {
-                            drop_client = true;
-                            break;
-                        }
-                    }
-                }
-            }
-            if drop_client {
-                client = None;
-            }
+            self.device.turn(sim_t, &self.vehicle.state, endpoints, SonarFaults::default())?;
             std::thread::sleep(Duration::from_millis(1));
         }
         Ok(())

@@ -59,7 +59,11 @@ pub struct Companion {
 }
 
 impl Companion {
-    pub fn new(config: CompanionConfig, clock: Box<dyn StageClock>) -> Self {
+    pub fn new(mut config: CompanionConfig, clock: Box<dyn StageClock>) -> Self {
+        // The sonar's mounting is configured once, in [mounting].
+        let p = &mut config.slam.projection;
+        (p.sonar_x_m, p.sonar_y_m, p.sonar_yaw_deg) =
+            (config.mounting.x_m, config.mounting.y_m, config.mounting.yaw_deg);
         let map = config.map.as_ref().map(|m| m.georef);
         let start =
             config.map.as_ref().map_or(Point2::new(0.0, 0.0), |m| Point2::new(m.initial_north_m, m.initial_east_m));
@@ -93,7 +97,8 @@ impl Companion {
             self.session.handle(t, header, message);
             self.take_telemetry(t, message);
         }
-        if self.feeder.pings() > pings_before {
+        let pinged = self.feeder.pings() > pings_before;
+        if pinged {
             self.sonar.last_ping = Some(t);
             if !self.sonar.pinging {
                 self.sonar.pinging = true;
@@ -106,10 +111,10 @@ impl Companion {
         let mut step = Step { keyframes: fed.keyframes, ..Step::default() };
         if !step.keyframes.is_empty() {
             self.keyframe_covariance = self.feeder.slam.latest_covariance();
-            // A new keyframe is news: send it now rather than at the next tick.
-            if self.last_estimate.is_none_or(|l| t - l >= MIN_ESTIMATE_INTERVAL_S) {
-                step.estimate = self.estimate(t);
-            }
+        }
+        // A ping (and a keyframe it made) is news: send it now rather than at the next tick.
+        if pinged && self.last_estimate.is_none_or(|l| t - l >= MIN_ESTIMATE_INTERVAL_S) {
+            step.estimate = self.estimate(t);
         }
         self.send(&mut step);
         step

@@ -1,0 +1,129 @@
+//! End to end over loopback: the real `oislam-hil serve` (emulated ArduSub and M750d, the
+//! simulated `fly-through-lr` at 4x) and the real `oislam run`, with a fault of every kind. The
+//! companion must keep estimates at >= 10 Hz, answer each ping within 50 ms (median), pass
+//! EKF3's checks, and recover from every fault within 2 s of its end without a restart.
+
+use std::net::UdpSocket;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const FAULTS: &str = r#"
+[[fault]]
+at_s = 20
+kind = "sonar_tcp_reset"
+[[fault]]
+at_s = 30
+kind = "sonar_silent"
+duration_s = 14
+[[fault]]
+at_s = 50
+kind = "sonar_overheat"
+duration_s = 8
+[[fault]]
+at_s = 62
+kind = "mavlink_loss"
+duration_s = 8
+[[fault]]
+at_s = 74
+kind = "mavlink_duplicate"
+duration_s = 6
+[[fault]]
+at_s = 84
+kind = "mavlink_reorder"
+duration_s = 6
+[[fault]]
+at_s = 94
+kind = "mavlink_corrupt"
+duration_s = 6
+[[fault]]
+at_s = 104
+kind = "link_outage"
+duration_s = 6
+[[fault]]
+at_s = 116
+kind = "dvl_dropout"
+duration_s = 8
+"#;
+
+struct Reaper(Child);
+
+impl Drop for Reaper {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn hil_binary() -> Option<PathBuf> {
+    let p = PathBuf::from(env!("CARGO_BIN_EXE_oislam")).with_file_name("oislam-hil");
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!("SKIPPED: {} not built (run cargo test --workspace)", p.display());
+        None
+    }
+}
+
+#[test]
+fn companion_keeps_rate_latency_and_recovers_from_every_fault() {
+    let Some(hil) = hil_binary() else { return };
+    let dir = std::env::temp_dir().join(format!("oislam-e2e-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("faults.toml"), FAULTS).unwrap();
+    let status_port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let server = Command::new(hil)
+        .current_dir(&dir)
+        .args(["serve", "--speed", "4", "--duration", "135", "--mavlink-tcp", "127.0.0.1:0"])
+        .args(["--sonar-tcp", "127.0.0.1:0", "--sonar-status-to", &format!("127.0.0.1:{status_port}")])
+        .args(["--faults", "faults.toml", "--companion-config", "companion.toml", "--report", "report.json"])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut server = Reaper(server);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !dir.join("companion.toml").exists() {
+        assert!(Instant::now() < deadline, "oislam-hil wrote no companion configuration");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    let companion = Command::new(env!("CARGO_BIN_EXE_oislam"))
+        .current_dir(&dir)
+        .args(["run", "--config", "companion.toml", "--out", "run-out"])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let companion = Reaper(companion);
+    let deadline = Instant::now() + Duration::from_secs(150);
+    let status = loop {
+        if let Some(s) = server.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "the HIL run did not end");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert!(status.success());
+    drop(companion);
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    eprintln!("{}", serde_json::to_string_pretty(&r).unwrap());
+    let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+    assert!(f("estimate_rate_hz") >= 10.0, "rate {}", f("estimate_rate_hz"));
+    assert!(r["latency_after_ping_ms"]["p50"].as_f64().unwrap() <= 50.0, "{}", r["latency_after_ping_ms"]);
+    let ekf = &r["ekf"];
+    for k in ["rejected_non_finite", "rejected_frames", "rejected_time_not_increasing", "rejected_sender"] {
+        assert_eq!(ekf[k], 0, "EKF3 would reject: {k}");
+    }
+    assert_eq!(ekf["companion_identity"], serde_json::json!([1, 197, "MAV_TYPE_ONBOARD_CONTROLLER"]));
+    assert_eq!(ekf["origin_sets"], 1);
+    let texts: Vec<&str> = ekf["status_texts"].as_array().unwrap().iter().map(|t| t[1].as_str().unwrap()).collect();
+    assert!(texts.iter().any(|t| t.contains("sonar overheating")), "{texts:?}");
+    for fault in r["faults"].as_array().unwrap() {
+        let after = fault["recovered_after_s"].as_f64();
+        assert!(after.is_some_and(|s| s <= 2.0), "fault {} recovered after {after:?} s", fault["fault"]);
+    }
+    // The baseline's accuracy (no overhead factors yet) with a DVL dropout and lost DVL frames
+    // in the run: the offline baseline drifts to about 2 m on this stretch.
+    assert!(f("position_mae_m") <= 3.0, "MAE {} m", f("position_mae_m"));
+    std::fs::remove_dir_all(&dir).ok();
+}
