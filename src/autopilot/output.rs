@@ -68,6 +68,40 @@ impl PositionEstimate {
     }
 }
 
+impl PositionEstimate {
+    /// The same estimate as ODOMETRY, in the only frame pair EKF3 accepts (LOCAL_FRD for the
+    /// position, BODY_FRD for the velocity), with the DVL's body velocity.
+    pub fn odometry_message(&self, body_velocity: [f64; 3]) -> mav::MavMessage {
+        let (hr, hp, hy) = (self.roll / 2.0, self.pitch / 2.0, self.yaw / 2.0);
+        let (sr, cr, sp, cp, sy, cy) = (hr.sin(), hr.cos(), hp.sin(), hp.cos(), hy.sin(), hy.cos());
+        let q = [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ];
+        mav::MavMessage::ODOMETRY(mav::ODOMETRY_DATA {
+            time_usec: self.time_usec,
+            frame_id: mav::MavFrame::MAV_FRAME_LOCAL_FRD,
+            child_frame_id: mav::MavFrame::MAV_FRAME_BODY_FRD,
+            x: self.north as f32,
+            y: self.east as f32,
+            z: self.depth as f32,
+            q: q.map(|v| v as f32),
+            vx: body_velocity[0] as f32,
+            vy: body_velocity[1] as f32,
+            vz: body_velocity[2] as f32,
+            pose_covariance: self.covariance(),
+            // Unknown: EKF3 ignores it, and NaN says so.
+            velocity_covariance: [f32::NAN; 21],
+            reset_counter: self.reset_counter,
+            estimator_type: mav::MavEstimatorType::MAV_ESTIMATOR_TYPE_VIO,
+            quality: 100,
+            ..Default::default()
+        })
+    }
+}
+
 /// The companion's 1 Hz heartbeat.
 pub fn companion_heartbeat() -> mav::MavMessage {
     mav::MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA {

@@ -167,18 +167,13 @@ pub struct OutputConfig {
     pub rate_hz: f64,
     /// A correction larger than this is sent as a reset (reset_counter incremented).
     pub reset_distance_m: f64,
-    /// Faster apparent motion than this between two estimates is not sent without a reset.
-    pub max_speed_mps: f64,
+    /// A correction beyond this many sigmas of the stated covariance is not sent without a reset.
+    pub gate_sigmas: f64,
 }
 
 impl Default for OutputConfig {
     fn default() -> Self {
-        Self {
-            message: OutputMessage::VisionPositionEstimate,
-            rate_hz: 10.0,
-            reset_distance_m: 1.0,
-            max_speed_mps: 2.0,
-        }
+        Self { message: OutputMessage::VisionPositionEstimate, rate_hz: 10.0, reset_distance_m: 1.0, gate_sigmas: 3.0 }
     }
 }
 
@@ -338,8 +333,8 @@ impl CompanionConfig {
         if !(o.reset_distance_m > 0.0 && o.reset_distance_m.is_finite()) {
             p.push(format!("output.reset_distance_m: {} must be positive", o.reset_distance_m));
         }
-        if !(o.max_speed_mps > 0.0 && o.max_speed_mps <= 10.0) {
-            p.push(format!("output.max_speed_mps: {} is outside (0, 10]", o.max_speed_mps));
+        if !(o.gate_sigmas >= 1.0 && o.gate_sigmas <= 10.0) {
+            p.push(format!("output.gate_sigmas: {} is outside 1..=10", o.gate_sigmas));
         }
         let r = &self.recorder;
         if r.directory.is_empty() {

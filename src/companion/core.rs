@@ -3,7 +3,7 @@
 //! with the bytes to send to the autopilot and the estimate that went out. The live runtime and
 //! `oislam replay` drive the same core; only the source of records and of time differs.
 
-use super::config::CompanionConfig;
+use super::config::{CompanionConfig, OutputMessage};
 use super::estimate::{Candidate, EstimateStats, EstimateStream};
 use super::session::{AutopilotSession, Notice};
 use crate::autopilot::MavlinkEncoder;
@@ -52,6 +52,8 @@ pub struct Companion {
     keyframe_covariance: Option<Mat3>,
     sonar: SonarHealth,
     last_dvl: Option<f64>,
+    /// The DVL's last velocity (forward, starboard, down), for ODOMETRY.
+    body_velocity: [f64; 3],
     dvl_degraded: bool,
     next_estimate: f64,
     last_estimate: Option<f64>,
@@ -79,6 +81,7 @@ impl Companion {
             keyframe_covariance: None,
             sonar: SonarHealth::default(),
             last_dvl: None,
+            body_velocity: [0.0; 3],
             dvl_degraded: false,
             next_estimate: 0.0,
             last_estimate: None,
@@ -155,7 +158,10 @@ impl Companion {
         let comp = self.session.component_id();
         let mut messages = self.session.poll(self.now);
         if let Some(e) = &step.estimate {
-            messages.push(e.message());
+            messages.push(match self.config.output.message {
+                OutputMessage::VisionPositionEstimate => e.message(),
+                OutputMessage::Odometry => e.odometry_message(self.body_velocity),
+            });
         }
         for m in &messages {
             step.to_autopilot.extend(self.encoder.encode_message((sys, comp), m));
@@ -178,6 +184,12 @@ impl Companion {
                 self.attitude = (m.roll as f64, m.pitch as f64)
             }
             mav::MavMessage::VISION_POSITION_DELTA(_) | mav::MavMessage::VISION_SPEED_ESTIMATE(_) => {
+                if let mav::MavMessage::VISION_POSITION_DELTA(d) = message
+                    && d.time_delta_usec > 0
+                {
+                    let dt = d.time_delta_usec as f64 * 1e-6;
+                    self.body_velocity = d.position_delta.map(|v| v as f64 / dt);
+                }
                 self.last_dvl = Some(t);
                 if self.dvl_degraded {
                     self.dvl_degraded = false;

@@ -1,8 +1,10 @@
 //! The stream of position estimates to EKF3 and its gate. Each candidate is the SLAM pose (last
-//! keyframe moved by dead reckoning) in the EKF's NED frame. What goes out is never NaN; a jump
-//! beyond what dead reckoning predicts from the last estimate is either a deliberate correction
-//! (larger than the reset distance: `reset_counter` is incremented so EKF3 jumps to it) or, when
-//! smaller but faster than the vehicle can move, held back.
+//! keyframe moved by dead reckoning) in the EKF's NED frame. What goes out is never NaN. The
+//! correction is how far the candidate lies from the last estimate moved by dead reckoning; one
+//! the stated covariance explains (within `gate_sigmas`) goes out as is, a larger one is a
+//! deliberate jump: beyond the reset distance it goes out at once with `reset_counter`
+//! incremented (EKF3 then jumps to it), below it is held back and sent as a reset only if it
+//! persists for a second (a transient is not worth a jump).
 
 use super::config::OutputConfig;
 use crate::autopilot::output::PositionEstimate;
@@ -69,13 +71,14 @@ impl EstimateStream {
             }
             let predicted = last.pose.compose(&last.dead_reckoning.between(&c.dead_reckoning));
             let jump = (c.pose.translation() - predicted.translation()).norm();
-            let too_fast = jump / dt > self.config.max_speed_mps;
+            let sigma = (c.covariance[(0, 0)] + c.covariance[(1, 1)]).max(0.0).sqrt();
+            let unexplained = jump > self.config.gate_sigmas * sigma;
             // A small correction that persists for a second is real: send it as a reset.
             let persistent = self.held_since.is_some_and(|h| c.t - h >= HOLD_LIMIT_S);
-            if jump > self.config.reset_distance_m || (too_fast && persistent) {
+            if jump > self.config.reset_distance_m || (unexplained && persistent) {
                 self.reset_counter = self.reset_counter.wrapping_add(1);
                 self.stats.resets += 1;
-            } else if too_fast {
+            } else if unexplained {
                 self.held_since.get_or_insert(c.t);
                 self.stats.held_jumps += 1;
                 return None;
@@ -132,7 +135,7 @@ mod tests {
         s.next(cand(0.0, 0.0, 0.0)).unwrap();
         // 3 m correction, dead reckoning did not move: deliberate jump.
         assert_eq!(s.next(cand(0.1, 3.0, 0.0)).unwrap().reset_counter, 1);
-        // 0.6 m in 0.1 s (6 m/s), below the reset distance: held.
+        // 0.6 m, beyond 3 sigma (0.42 m) but below the reset distance: held.
         assert!(s.next(cand(0.2, 3.6, 0.0)).is_none());
         assert_eq!(s.stats.held_jumps, 1);
         // NaN never goes out.

@@ -319,19 +319,6 @@ impl AutopilotSession {
                 ..Default::default()
             })
         };
-        for s in &mut self.streams {
-            if s.requested_at.is_none() {
-                out.push(command(
-                    mav::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                    s.message_id as f32,
-                    (1e6 / s.rate_hz) as f32,
-                ));
-                s.requested_at = Some(t);
-                s.window_start = t;
-                s.count = 0;
-                s.requests += 1;
-            }
-        }
         if t >= self.next_rate_check {
             self.next_rate_check = t + RATE_CHECK_S;
             let mut slow = Vec::new();
@@ -350,6 +337,19 @@ impl AutopilotSession {
             }
             if !slow.is_empty() {
                 self.say(Notice::log(format!("streams below the asked rate, asking again: {}", slow.join(", "))));
+            }
+        }
+        for s in &mut self.streams {
+            if s.requested_at.is_none() {
+                out.push(command(
+                    mav::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                    s.message_id as f32,
+                    (1e6 / s.rate_hz) as f32,
+                ));
+                s.requested_at = Some(t);
+                s.window_start = t;
+                s.count = 0;
+                s.requests += 1;
             }
         }
         if t >= self.next_timesync {
@@ -410,5 +410,160 @@ impl AutopilotSession {
             target_system: target,
             time_usec: (t * 1e6) as u64,
         })
+    }
+}
+
+#[cfg(test)]
+#[allow(deprecated)] // matches on SET_GPS_GLOBAL_ORIGIN, see set_origin
+mod tests {
+    use super::*;
+
+    fn autopilot_heartbeat() -> (MavHeader, mav::MavMessage) {
+        let h = MavHeader { system_id: 1, component_id: 1, sequence: 0 };
+        let m = mav::MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA {
+            custom_mode: 19,
+            mavtype: mav::MavType::MAV_TYPE_SUBMARINE,
+            autopilot: mav::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base_mode: mav::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+            system_status: mav::MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        });
+        (h, m)
+    }
+
+    fn map() -> Georeference {
+        Georeference { latitude_deg: 40.746, longitude_deg: -74.0255, x_axis_heading_deg: 0.0 }
+    }
+
+    fn intervals(out: &[mav::MavMessage]) -> Vec<(u32, f32)> {
+        out.iter()
+            .filter_map(|m| match m {
+                mav::MavMessage::COMMAND_LONG(c) if c.command == mav::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                    Some((c.param1 as u32, c.param2))
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn finds_the_autopilot_asks_for_streams_and_sets_the_origin_once() {
+        let mut s = AutopilotSession::new(AutopilotConfig::default(), Some(map()));
+        // Heartbeat from the start; nothing else before the autopilot is heard.
+        assert!(matches!(s.poll(0.0)[..], [mav::MavMessage::HEARTBEAT(_)]));
+        let (h, hb) = autopilot_heartbeat();
+        s.handle(0.5, &h, &hb);
+        let out = s.poll(0.5);
+        assert_eq!(intervals(&out), vec![(30, 40_000.0), (116, 40_000.0), (137, 100_000.0)]);
+        assert!(out.iter().any(|m| matches!(m, mav::MavMessage::TIMESYNC(t) if t.tc1 == 0)));
+        assert!(out.iter().any(
+            |m| matches!(m, mav::MavMessage::COMMAND_LONG(c) if c.command == mav::MavCmd::MAV_CMD_REQUEST_MESSAGE && c.param1 == 49.0)
+        ));
+        assert!(!s.ready_for_estimates(0.5), "no estimates before the origin");
+        // No GPS_GLOBAL_ORIGIN came back within 2 s: set the map's.
+        s.handle(1.5, &h, &hb);
+        let out = s.poll(2.6);
+        let set: Vec<_> = out.iter().filter(|m| matches!(m, mav::MavMessage::SET_GPS_GLOBAL_ORIGIN(_))).collect();
+        assert_eq!(set.len(), 1);
+        if let mav::MavMessage::SET_GPS_GLOBAL_ORIGIN(o) = set[0] {
+            assert_eq!((o.latitude, o.longitude, o.altitude), (407_460_000, -740_255_000, 0));
+        }
+        let echo = mav::MavMessage::GPS_GLOBAL_ORIGIN(mav::GPS_GLOBAL_ORIGIN_DATA {
+            latitude: 407_460_000,
+            longitude: -740_255_000,
+            altitude: 0,
+            time_usec: 0,
+        });
+        s.handle(2.7, &h, &echo);
+        assert!(s.origin().is_some_and(|o| o.ours));
+        assert!(s.ready_for_estimates(2.7));
+        // Settled: no more origin messages.
+        let later = s.poll(10.0);
+        assert!(!later.iter().any(|m| matches!(m, mav::MavMessage::SET_GPS_GLOBAL_ORIGIN(_))));
+    }
+
+    #[test]
+    fn adopts_an_existing_origin_and_re_requests_slow_streams() {
+        let mut s = AutopilotSession::new(AutopilotConfig::default(), Some(map()));
+        let (h, hb) = autopilot_heartbeat();
+        s.handle(0.0, &h, &hb);
+        s.poll(0.0);
+        let theirs = mav::MavMessage::GPS_GLOBAL_ORIGIN(mav::GPS_GLOBAL_ORIGIN_DATA {
+            latitude: 407_470_000,
+            longitude: -740_250_000,
+            altitude: -1500,
+            time_usec: 0,
+        });
+        s.handle(0.3, &h, &theirs);
+        let o = s.origin().unwrap();
+        assert!(!o.ours && (o.latitude_deg - 40.747).abs() < 1e-9 && (o.altitude_m + 1.5).abs() < 1e-9);
+        // ATTITUDE arrives at 25 Hz, the others not at all: only those are asked again.
+        let att = mav::MavMessage::ATTITUDE(mav::ATTITUDE_DATA::default());
+        for k in 0..125 {
+            s.handle(k as f64 * 0.04, &h, &att);
+            if k % 25 == 0 {
+                s.handle(k as f64 * 0.04, &h, &hb);
+            }
+        }
+        let out = s.poll(5.0);
+        assert_eq!(intervals(&out).iter().map(|i| i.0).collect::<Vec<_>>(), vec![116, 137]);
+        assert!(!out.iter().any(|m| matches!(m, mav::MavMessage::SET_GPS_GLOBAL_ORIGIN(_))), "the origin is theirs");
+    }
+
+    #[test]
+    fn answers_timesync_and_measures_the_offset() {
+        let mut s = AutopilotSession::new(AutopilotConfig::default(), None);
+        let (h, hb) = autopilot_heartbeat();
+        s.handle(0.0, &h, &hb);
+        let ts1 = s
+            .poll(1.0)
+            .iter()
+            .find_map(|m| match m {
+                mav::MavMessage::TIMESYNC(t) => Some(t.ts1),
+                _ => None,
+            })
+            .unwrap();
+        // The autopilot's clock is 100 s ahead; the answer comes 10 ms later.
+        let answer =
+            mav::MavMessage::TIMESYNC(mav::TIMESYNC_DATA { tc1: ts1 + 100_005_000_000, ts1, ..Default::default() });
+        s.handle(1.01, &h, &answer);
+        assert_eq!(s.timesync.round_trip_ns, 10_000_000);
+        assert_eq!(s.timesync.offset_ns, 100_000_000_000);
+        // The autopilot's own request is answered with our clock, its ts1 echoed.
+        let request = mav::MavMessage::TIMESYNC(mav::TIMESYNC_DATA { tc1: 0, ts1: 42, ..Default::default() });
+        s.handle(2.0, &h, &request);
+        let reply = s.poll(2.0);
+        assert!(
+            reply.iter().any(|m| matches!(m, mav::MavMessage::TIMESYNC(t) if t.ts1 == 42 && t.tc1 == 2_000_000_000))
+        );
+    }
+
+    #[test]
+    fn status_texts_are_rate_limited_and_not_repeated() {
+        let mut s = AutopilotSession::new(AutopilotConfig::default(), None);
+        let (h, hb) = autopilot_heartbeat();
+        s.handle(0.0, &h, &hb);
+        for _ in 0..5 {
+            s.say(Notice::warning("oislam: sonar silent for 3 s"));
+        }
+        s.say(Notice::info("oislam: sonar pinging"));
+        s.say(Notice::log("only for the log"));
+        let texts = |out: Vec<mav::MavMessage>| -> Vec<String> {
+            out.into_iter()
+                .filter_map(|m| match m {
+                    mav::MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap().to_string()),
+                    _ => None,
+                })
+                .collect()
+        };
+        let mut sent = Vec::new();
+        for k in 0..30 {
+            let t = k as f64 * 0.1;
+            s.handle(t, &h, &hb);
+            let got = texts(s.poll(t));
+            assert!(got.len() <= 1, "at most one STATUSTEXT per poll");
+            sent.extend(got);
+        }
+        assert_eq!(sent, vec!["oislam: sonar silent for 3 s", "oislam: sonar pinging"]);
     }
 }

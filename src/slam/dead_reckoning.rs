@@ -117,6 +117,24 @@ impl DeadReckoning {
         self.history.push((t, self.pose));
     }
 
+    /// One velocity report already in NED (VISION_SPEED_ESTIMATE), held over the `dt` seconds
+    /// ending at `t`.
+    pub fn add_velocity_ned(&mut self, t: f64, dt: f64, velocity: [f64; 2]) {
+        if !(t.is_finite() && dt.is_finite() && dt > 0.0 && velocity.iter().all(|v| v.is_finite())) {
+            self.stats.rejected_non_finite += 1;
+            return;
+        }
+        if self.last_dvl_t.is_some_and(|last| t <= last) {
+            self.stats.rejected_out_of_order += 1;
+            return;
+        }
+        let Some((yaw, _)) = self.heading_at(t) else { return };
+        self.stats.dvl_samples += 1;
+        self.pose = Pose2::new(self.pose.x + velocity[0] * dt, self.pose.y + velocity[1] * dt, yaw);
+        self.last_dvl_t = Some(t);
+        self.history.push((t, self.pose));
+    }
+
     pub fn pose(&self) -> Pose2 {
         self.pose
     }

@@ -76,6 +76,7 @@ pub struct Feeder {
     backwards: u64,
     bad_pings: u64,
     last_dvl: Option<f64>,
+    last_speed_estimate: Option<f64>,
     longest_dvl_gap: f64,
 }
 
@@ -94,6 +95,7 @@ impl Feeder {
             backwards: 0,
             bad_pings: 0,
             last_dvl: None,
+            last_speed_estimate: None,
             longest_dvl_gap: 0.0,
         }
     }
@@ -130,7 +132,11 @@ impl Feeder {
                                 self.dead_reckoning.push(arrival, p);
                             }
                         }
-                        _ => {}
+                        _ => {
+                            if let MavMessage::VISION_SPEED_ESTIMATE(v) = &m {
+                                self.speed_estimate(arrival, [v.x as f64, v.y as f64]);
+                            }
+                        }
                     }
                     fed.messages.push((header, m));
                 }
@@ -165,6 +171,20 @@ impl Feeder {
             Stream::OculusStatus => {}
         }
         fed
+    }
+
+    /// VISION_SPEED_ESTIMATE (NED velocity, the DVL extension's other mode), held over the time
+    /// since the last one.
+    fn speed_estimate(&mut self, arrival: f64, ned: [f64; 2]) {
+        let last = self.last_speed_estimate.replace(arrival);
+        let Some(dt) = last.map(|l| arrival - l).filter(|&dt| dt > 0.0 && dt <= 1.0) else { return };
+        self.last_dvl = Some(arrival);
+        self.slam.dead_reckoning.add_velocity_ned(arrival, dt, ned);
+        if let Some(p) = self.slam.dead_reckoning.pose_at(arrival)
+            && self.dead_reckoning.stamps.last().is_none_or(|&t| arrival > t)
+        {
+            self.dead_reckoning.push(arrival, p);
+        }
     }
 
     /// Sonar pings decoded so far.
