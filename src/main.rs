@@ -97,7 +97,14 @@ enum Command {
     /// A recording through the runtime's code path, time from the recording, as fast as the CPU
     /// allows: the same outputs as `oislam slam`, plus the estimates that would have gone out.
     Replay {
+        /// A recording, a MAVLink telemetry log (.tlog) or a raw Oculus TCP dump.
         recording: PathBuf,
+        /// The sonar side of a tlog: a raw Oculus TCP dump, spaced at --sonar-rate-hz from the
+        /// tlog's start.
+        #[arg(long)]
+        sonar_dump: Option<PathBuf>,
+        #[arg(long, default_value_t = 5.0)]
+        sonar_rate_hz: f64,
         /// Companion configuration (its [slam] section drives SLAM); defaults otherwise.
         #[arg(long)]
         config: Option<PathBuf>,
@@ -204,7 +211,14 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Import { source } => import(source),
         Command::Run { config, out, log } => run_companion(&config, &out, log),
-        Command::Replay { recording, config, out } => replay(&recording, config.as_deref(), &out),
+        Command::Replay { recording, sonar_dump, sonar_rate_hz, config, out } => {
+            anyhow::ensure!(
+                sonar_rate_hz > 0.0 && sonar_rate_hz <= 100.0,
+                "--sonar-rate-hz {sonar_rate_hz} must be in (0, 100]"
+            );
+            let interval_ns = (1e9 / sonar_rate_hz) as u64;
+            replay(&recording, sonar_dump.as_deref(), interval_ns, config.as_deref(), &out)
+        }
         Command::Config { command: ConfigCommand::Check { file } } => {
             let c = CompanionConfig::load(&file)?;
             println!(
@@ -346,7 +360,13 @@ fn peak_memory_mb() -> Option<f64> {
     Some(line.split_whitespace().nth(1)?.parse::<f64>().ok()? / 1024.0)
 }
 
-fn replay(recording: &Path, config: Option<&Path>, out: &Path) -> Result<()> {
+fn replay(
+    recording: &Path,
+    sonar_dump: Option<&Path>,
+    sonar_interval_ns: u64,
+    config: Option<&Path>,
+    out: &Path,
+) -> Result<()> {
     let config = match config {
         Some(p) => CompanionConfig::load(p)?,
         None => CompanionConfig::default(),
@@ -357,10 +377,14 @@ fn replay(recording: &Path, config: Option<&Path>, out: &Path) -> Result<()> {
             .expect("valid template"),
     );
     let start = std::time::Instant::now();
-    let r =
-        oislam::companion::replay::replay_recording(recording, config.clone(), Box::new(WallClock(start)), |off| {
-            bar.set_position(off)
-        })?;
+    let r = oislam::companion::replay::replay_file(
+        recording,
+        sonar_dump,
+        sonar_interval_ns,
+        config.clone(),
+        Box::new(WallClock(start)),
+        |off| bar.set_position(off),
+    )?;
     bar.finish_and_clear();
     let wall = start.elapsed().as_secs_f64();
     for w in &r.run.warnings {

@@ -7,9 +7,13 @@ use super::config::CompanionConfig;
 use super::core::Companion;
 use super::estimate::EstimateStats;
 use crate::autopilot::output::PositionEstimate;
-use crate::record::{RecordError, RecordReader};
+use crate::record::import::{Imported, OculusDumpSource, TlogSource, merge};
+use crate::record::{MAGIC, RecordError, RecordReader};
 use crate::slam::driver::StageClock;
 use crate::slam::offline::OfflineRun;
+use std::fs::File;
+use std::io::{BufReader, Read};
+use std::path::Path;
 
 const TICK_NS: u64 = 20_000_000;
 
@@ -23,20 +27,95 @@ pub struct Replay {
     pub notices: Vec<String>,
 }
 
-pub fn replay_recording(
-    path: &std::path::Path,
+/// What `oislam replay` can read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SourceKind {
+    Recording,
+    /// A MAVLink telemetry log (QGroundControl, MAVProxy).
+    Tlog,
+    /// Oculus messages as received on TCP, back to back.
+    OculusDump,
+}
+
+/// Tells the three apart by their first bytes.
+pub fn detect(path: &Path) -> Result<SourceKind, RecordError> {
+    let name = path.display().to_string();
+    let mut head = [0u8; 10];
+    let n = File::open(path)
+        .and_then(|mut f| f.read(&mut head))
+        .map_err(|source| RecordError::Io { path: name.clone(), source })?;
+    let head = &head[..n];
+    if head.starts_with(&MAGIC[..]) {
+        return Ok(SourceKind::Recording);
+    }
+    if head.starts_with(&[0x53, 0x4F]) {
+        return Ok(SourceKind::OculusDump);
+    }
+    if head.len() >= 9 && matches!(head[8], 0xFD | 0xFE) {
+        return Ok(SourceKind::Tlog);
+    }
+    Err(RecordError::Unreadable { path: name, reason: "neither a recording, a tlog nor an Oculus dump".into() })
+}
+
+/// A recording, a tlog, or an Oculus dump (alone, or as the sonar side of a tlog, spaced at
+/// `sonar_interval_ns` from the tlog's start) through the core.
+pub fn replay_file(
+    path: &Path,
+    sonar_dump: Option<&Path>,
+    sonar_interval_ns: u64,
+    config: CompanionConfig,
+    clock: Box<dyn StageClock>,
+    progress: impl FnMut(u64),
+) -> Result<Replay, RecordError> {
+    let open = |p: &Path| {
+        File::open(p).map(BufReader::new).map_err(|source| RecordError::Io { path: p.display().to_string(), source })
+    };
+    let kind = detect(path)?;
+    match (kind, sonar_dump) {
+        (SourceKind::Recording, None) => {
+            let mut reader = RecordReader::open(path)?;
+            let records = reader
+                .by_ref()
+                .map(|r| r.map(|r| Imported { stream: r.stream, t_ns: r.t_ns, bytes: r.payload, offset: r.offset }));
+            let mut replay = replay_records(records, config, clock, progress);
+            if let Some(off) = reader.truncated_tail {
+                replay
+                    .run
+                    .warnings
+                    .push(format!("the recording is cut off at byte {off}; everything before it was used"));
+            }
+            Ok(replay)
+        }
+        (SourceKind::Tlog, None) => Ok(replay_records(TlogSource::new(open(path)?), config, clock, progress)),
+        (SourceKind::Tlog, Some(dump)) => {
+            let start = TlogSource::new(open(path)?).next().and_then(Result::ok).map_or(0, |r| r.t_ns);
+            let sonar = OculusDumpSource::new(open(dump)?, start, sonar_interval_ns);
+            Ok(replay_records(merge(TlogSource::new(open(path)?), sonar), config, clock, progress))
+        }
+        (SourceKind::OculusDump, None) => {
+            Ok(replay_records(OculusDumpSource::new(open(path)?, 0, sonar_interval_ns), config, clock, progress))
+        }
+        (_, Some(_)) => Err(RecordError::Unreadable {
+            path: path.display().to_string(),
+            reason: "--sonar-dump goes with a tlog".into(),
+        }),
+    }
+}
+
+/// Records in time order through the core, ticking every 20 ms of their time.
+pub fn replay_records(
+    records: impl Iterator<Item = Result<Imported, RecordError>>,
     config: CompanionConfig,
     clock: Box<dyn StageClock>,
     mut progress: impl FnMut(u64),
-) -> Result<Replay, RecordError> {
-    let mut reader = RecordReader::open(path)?;
+) -> Replay {
     let mut core = Companion::new(config, clock);
     let mut warnings = Vec::new();
     let mut estimates = Vec::new();
     let mut notices = Vec::new();
     let mut sent = 0u64;
     let mut next_tick: Option<u64> = None;
-    for rec in reader.by_ref() {
+    for rec in records {
         let r = match rec {
             Ok(r) => r,
             Err(e) => {
@@ -51,15 +130,12 @@ pub fn replay_recording(
             estimates.extend(step.estimate);
             *tick += TICK_NS;
         }
-        let step = core.on_record(r.stream, r.t_ns, &r.payload);
+        let step = core.on_record(r.stream, r.t_ns, &r.bytes);
         sent += step.to_autopilot.len() as u64;
         estimates.extend(step.estimate);
         notices.extend(core.take_notices().into_iter().map(|n| n.text));
         progress(r.offset);
     }
-    if let Some(off) = reader.truncated_tail {
-        warnings.push(format!("the recording is cut off at byte {off}; everything before it was used"));
-    }
     let estimate_stats = core.estimate_stats();
-    Ok(Replay { run: core.finish(warnings), estimates, estimate_stats, bytes_to_autopilot: sent, notices })
+    Replay { run: core.finish(warnings), estimates, estimate_stats, bytes_to_autopilot: sent, notices }
 }

@@ -58,68 +58,196 @@ impl TlogReader {
     }
 }
 
-/// What an import wrote.
+/// What an import read.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ImportSummary {
     pub records: u64,
     pub skipped_bytes: u64,
 }
 
-/// A tlog as a recording of the MAVLink stream; times become nanoseconds on the log's clock.
-pub fn import_tlog<R: Read, W: Write>(mut input: R, output: RecordWriter<W>) -> Result<ImportSummary, RecordError> {
-    let mut out = output;
-    let mut tlog = TlogReader::default();
-    let mut summary = ImportSummary::default();
-    let mut chunk = vec![0u8; 1 << 16];
-    let mut last_t = 0u64;
-    loop {
-        let n = input.read(&mut chunk).map_err(|source| RecordError::Io { path: "tlog".into(), source })?;
-        tlog.push(&chunk[..n]);
-        while let Some((t_us, frame)) = tlog.next_entry() {
-            // Keep the recording's clock monotonic even where the log's wall clock stepped back.
-            last_t = last_t.max(t_us.saturating_mul(1000));
-            out.write(Stream::Mavlink, last_t, &frame)?;
-            summary.records += 1;
-        }
-        if n == 0 {
-            break;
-        }
-    }
-    summary.skipped_bytes = tlog.skipped_bytes;
-    out.flush()?;
-    Ok(summary)
+/// One item of another tool's log, as a record of ours.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Imported {
+    pub stream: Stream,
+    pub t_ns: u64,
+    pub bytes: Vec<u8>,
+    /// Bytes of the input consumed so far (for progress).
+    pub offset: u64,
 }
 
-/// A raw Oculus TCP dump as a recording of the sonar stream: the dump has no times, so the
-/// messages are spaced `interval_ns` apart from `start_ns`.
+const CHUNK: usize = 1 << 16;
+
+/// A tlog, streamed: MAVLink records with times in nanoseconds on the log's clock, kept
+/// monotonic where the log's wall clock stepped back.
+pub struct TlogSource<R: Read> {
+    input: R,
+    tlog: TlogReader,
+    last_t: u64,
+    offset: u64,
+    done: bool,
+    pub summary: ImportSummary,
+}
+
+impl<R: Read> TlogSource<R> {
+    pub fn new(input: R) -> Self {
+        Self {
+            input,
+            tlog: TlogReader::default(),
+            last_t: 0,
+            offset: 0,
+            done: false,
+            summary: ImportSummary::default(),
+        }
+    }
+}
+
+impl<R: Read> Iterator for TlogSource<R> {
+    type Item = Result<Imported, RecordError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            if let Some((t_us, frame)) = self.tlog.next_entry() {
+                self.last_t = self.last_t.max(t_us.saturating_mul(1000));
+                self.summary.records += 1;
+                return Some(Ok(Imported {
+                    stream: Stream::Mavlink,
+                    t_ns: self.last_t,
+                    bytes: frame,
+                    offset: self.offset,
+                }));
+            }
+            self.summary.skipped_bytes = self.tlog.skipped_bytes;
+            if self.done {
+                return None;
+            }
+            let mut chunk = vec![0u8; CHUNK];
+            match self.input.read(&mut chunk) {
+                Ok(0) => self.done = true,
+                Ok(n) => {
+                    self.offset += n as u64;
+                    self.tlog.push(&chunk[..n]);
+                }
+                Err(source) => {
+                    self.done = true;
+                    return Some(Err(RecordError::Io { path: "tlog".into(), source }));
+                }
+            }
+        }
+    }
+}
+
+/// A raw Oculus TCP dump, streamed: it has no times, so its messages are spaced `interval_ns`
+/// apart from `start_ns`.
+pub struct OculusDumpSource<R: Read> {
+    input: R,
+    framer: Framer,
+    start_ns: u64,
+    interval_ns: u64,
+    offset: u64,
+    done: bool,
+    pub summary: ImportSummary,
+}
+
+impl<R: Read> OculusDumpSource<R> {
+    pub fn new(input: R, start_ns: u64, interval_ns: u64) -> Self {
+        Self {
+            input,
+            framer: Framer::new(),
+            start_ns,
+            interval_ns,
+            offset: 0,
+            done: false,
+            summary: ImportSummary::default(),
+        }
+    }
+}
+
+impl<R: Read> Iterator for OculusDumpSource<R> {
+    type Item = Result<Imported, RecordError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            match self.framer.next_frame() {
+                Ok(Some(frame)) => {
+                    let t_ns = self.start_ns + self.summary.records * self.interval_ns;
+                    self.summary.records += 1;
+                    return Some(Ok(Imported { stream: Stream::OculusTcp, t_ns, bytes: frame, offset: self.offset }));
+                }
+                Ok(None) => {}
+                Err(crate::sonar::FramingError::Garbage { skipped, .. }) => {
+                    self.summary.skipped_bytes += skipped as u64;
+                    continue;
+                }
+                Err(crate::sonar::FramingError::Oversized { .. }) => {
+                    self.summary.skipped_bytes += 2;
+                    continue;
+                }
+            }
+            if self.done {
+                return None;
+            }
+            let mut chunk = vec![0u8; CHUNK];
+            match self.input.read(&mut chunk) {
+                Ok(0) => self.done = true,
+                Ok(n) => {
+                    self.offset += n as u64;
+                    self.framer.push(&chunk[..n]);
+                }
+                Err(source) => {
+                    self.done = true;
+                    return Some(Err(RecordError::Io { path: "oculus dump".into(), source }));
+                }
+            }
+        }
+    }
+}
+
+/// Two time-ordered sources as one, in time order.
+pub fn merge<A, B>(a: A, b: B) -> impl Iterator<Item = Result<Imported, RecordError>>
+where
+    A: Iterator<Item = Result<Imported, RecordError>>,
+    B: Iterator<Item = Result<Imported, RecordError>>,
+{
+    let (mut a, mut b) = (a.peekable(), b.peekable());
+    std::iter::from_fn(move || match (a.peek(), b.peek()) {
+        (Some(Ok(x)), Some(Ok(y))) => {
+            if x.t_ns <= y.t_ns {
+                a.next()
+            } else {
+                b.next()
+            }
+        }
+        (Some(Err(_)), _) | (_, None) => a.next(),
+        _ => b.next(),
+    })
+}
+
+fn write_all<W: Write>(
+    source: impl Iterator<Item = Result<Imported, RecordError>>,
+    mut out: RecordWriter<W>,
+) -> Result<(), RecordError> {
+    for item in source {
+        let r = item?;
+        out.write(r.stream, r.t_ns, &r.bytes)?;
+    }
+    out.flush()
+}
+
+/// A tlog as a recording of the MAVLink stream.
+pub fn import_tlog<R: Read, W: Write>(input: R, output: RecordWriter<W>) -> Result<ImportSummary, RecordError> {
+    let mut source = TlogSource::new(input);
+    write_all(source.by_ref(), output)?;
+    Ok(source.summary)
+}
+
+/// A raw Oculus TCP dump as a recording of the sonar stream.
 pub fn import_oculus_dump<R: Read, W: Write>(
-    mut input: R,
+    input: R,
     output: RecordWriter<W>,
     start_ns: u64,
     interval_ns: u64,
 ) -> Result<ImportSummary, RecordError> {
-    let mut out = output;
-    let mut framer = Framer::new();
-    let mut summary = ImportSummary::default();
-    let mut chunk = vec![0u8; 1 << 16];
-    loop {
-        let n = input.read(&mut chunk).map_err(|source| RecordError::Io { path: "oculus dump".into(), source })?;
-        framer.push(&chunk[..n]);
-        loop {
-            match framer.next_frame() {
-                Ok(Some(frame)) => {
-                    out.write(Stream::OculusTcp, start_ns + summary.records * interval_ns, &frame)?;
-                    summary.records += 1;
-                }
-                Ok(None) => break,
-                Err(crate::sonar::FramingError::Garbage { skipped, .. }) => summary.skipped_bytes += skipped as u64,
-                Err(crate::sonar::FramingError::Oversized { .. }) => summary.skipped_bytes += 2,
-            }
-        }
-        if n == 0 {
-            break;
-        }
-    }
-    out.flush()?;
-    Ok(summary)
+    let mut source = OculusDumpSource::new(input, start_ns, interval_ns);
+    write_all(source.by_ref(), output)?;
+    Ok(source.summary)
 }

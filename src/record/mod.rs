@@ -68,6 +68,8 @@ pub enum RecordError {
     BadHeader { path: String, reason: String },
     #[error("{path}: corrupt record at byte offset {offset}: {reason}")]
     Corrupt { path: String, offset: u64, reason: String },
+    #[error("{path}: {reason}")]
+    Unreadable { path: String, reason: String },
 }
 
 /// One ground-truth sample: the true state in NED from the georeference origin.

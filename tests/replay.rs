@@ -1,0 +1,92 @@
+//! `oislam replay` goes through the runtime's core with time from the data: on a simulated
+//! recording it must give what `oislam slam` gives, bit for bit; a tlog with a raw Oculus dump
+//! as its sonar side replays too.
+
+use oislam::geometry::Point2;
+use oislam::record::{RecordWriter, Stream};
+use oislam::sim::mission::SIM_EPOCH_UNIX_NS;
+use oislam::sim::{MissionConfig, Trajectory, builtin_world, run_mission};
+use std::path::Path;
+use std::process::Command;
+
+fn oislam(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_oislam")).args(args).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "oislam {args:?}: {text}");
+    text
+}
+
+fn mission() -> Vec<oislam::sim::mission::Arrival> {
+    let world = builtin_world("val-marina").unwrap();
+    let trajectory = Trajectory::through(
+        "channel",
+        2.0,
+        0.8,
+        vec![Point2::new(30.0, 52.0), Point2::new(47.0, 46.0), Point2::new(47.0, 16.0), Point2::new(51.0, 16.0)],
+    );
+    let mut out = Vec::new();
+    run_mission(
+        &world,
+        &trajectory,
+        &MissionConfig { sonar_beams: 256, ..MissionConfig::default() },
+        |a| out.push(a),
+        |_| {},
+    );
+    out
+}
+
+fn same(a: &Path, b: &Path, files: &[&str]) {
+    for f in files {
+        let (x, y) = (std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap());
+        assert!(x == y, "{f} differs between {} and {}", a.display(), b.display());
+    }
+}
+
+#[test]
+fn replay_gives_what_slam_gives_and_reads_tlogs_with_sonar_dumps() {
+    let dir = std::env::temp_dir().join(format!("oislam-replay-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let arrivals = mission();
+    let rec = dir.join("mission.oisrec");
+    let mut w =
+        RecordWriter::new(std::io::BufWriter::new(std::fs::File::create(&rec).unwrap()), "m", 0, Default::default())
+            .unwrap();
+    let (mut tlog, mut dump) = (Vec::new(), Vec::new());
+    for a in &arrivals {
+        w.write(a.stream, a.t_ns, &a.bytes).unwrap();
+        match a.stream {
+            Stream::Mavlink => {
+                tlog.extend((SIM_EPOCH_UNIX_NS / 1000 + a.t_ns / 1000).to_be_bytes());
+                tlog.extend(&a.bytes);
+            }
+            Stream::OculusTcp => dump.extend(&a.bytes),
+            _ => {}
+        }
+    }
+    drop(w);
+    let r = |p: &Path| p.to_str().unwrap().to_string();
+    let (slam, replay) = (dir.join("slam"), dir.join("replay"));
+    oislam(&["slam", &r(&rec), "--no-oi", "--out", &r(&slam)]);
+    let text = oislam(&["replay", &r(&rec), "--out", &r(&replay)]);
+    assert!(text.contains("x real time"), "{text}");
+    same(&slam, &replay, &["keyframes.tum", "dead_reckoning.tum", "map.csv", "graph.g2o"]);
+    let kf = std::fs::read_to_string(slam.join("keyframes.tum")).unwrap();
+    assert!(kf.lines().filter(|l| !l.starts_with('#')).count() >= 10, "too few keyframes to compare:\n{kf}");
+    let est = std::fs::read_to_string(replay.join("estimates.csv")).unwrap();
+    assert!(est.lines().count() > 100, "{est}");
+
+    // The same mission as another tool would have logged it: a tlog and a raw TCP dump at 5 Hz.
+    std::fs::write(dir.join("m.tlog"), &tlog).unwrap();
+    std::fs::write(dir.join("sonar.bin"), &dump).unwrap();
+    let from_logs = dir.join("logs");
+    oislam(&["replay", &r(&dir.join("m.tlog")), "--sonar-dump", &r(&dir.join("sonar.bin")), "--out", &r(&from_logs)]);
+    let kf2 = std::fs::read_to_string(from_logs.join("keyframes.tum")).unwrap();
+    let n = |s: &str| s.lines().filter(|l| !l.starts_with('#')).count();
+    assert!(n(&kf2) * 10 >= n(&kf) * 8, "{} keyframes from the logs, {} from the recording", n(&kf2), n(&kf));
+    // A file that is none of the three is refused with its name.
+    std::fs::write(dir.join("junk.bin"), b"hello world, not a log").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_oislam")).args(["replay", &r(&dir.join("junk.bin"))]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("junk.bin") && err.contains("neither"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
