@@ -101,6 +101,7 @@ pub struct AutopilotSession {
     map_origin: Option<Georeference>,
     pub autopilot: Option<AutopilotInfo>,
     lost: bool,
+    last_boot_ms: Option<u32>,
     origin: OriginState,
     pub streams: Vec<RequestedStream>,
     next_heartbeat: f64,
@@ -120,6 +121,15 @@ fn pressure_message(instance: u8) -> (u32, &'static str) {
         1 => (29, "SCALED_PRESSURE"),
         3 => (143, "SCALED_PRESSURE3"),
         _ => (137, "SCALED_PRESSURE2"),
+    }
+}
+
+/// The autopilot's boot clock in the messages that carry it.
+fn boot_time_ms(message: &mav::MavMessage) -> Option<u32> {
+    match message {
+        mav::MavMessage::ATTITUDE(m) => Some(m.time_boot_ms),
+        mav::MavMessage::SYSTEM_TIME(m) => Some(m.time_boot_ms),
+        _ => None,
     }
 }
 
@@ -150,6 +160,7 @@ impl AutopilotSession {
             map_origin,
             autopilot: None,
             lost: false,
+            last_boot_ms: None,
             origin: OriginState::Unknown,
             streams,
             next_heartbeat: 0.0,
@@ -273,6 +284,16 @@ impl AutopilotSession {
             }
             _ => {}
         }
+        if from_autopilot && let Some(boot_ms) = boot_time_ms(message) {
+            if self.last_boot_ms.is_some_and(|last| boot_ms + 1000 < last) {
+                self.say(Notice::warning("oislam: autopilot rebooted"));
+                self.origin = OriginState::Unknown;
+                for s in &mut self.streams {
+                    s.requested_at = None;
+                }
+            }
+            self.last_boot_ms = Some(boot_ms);
+        }
         if from_autopilot {
             let id = mavlink::Message::message_id(message);
             if let Some(s) = self.streams.iter_mut().find(|s| s.message_id == id) {
@@ -284,8 +305,11 @@ impl AutopilotSession {
     fn found(&mut self, t: f64, info: AutopilotInfo, how: &str) {
         self.lost = false;
         self.say(Notice::log(format!("autopilot {how}: system {} component {}", info.system_id, info.component_id)));
-        // A new autopilot session (or a reboot): rates and origin must be settled again.
-        self.origin = OriginState::Unknown;
+        // Rates are asked again (a router or a reboot may have reset them); a known origin stays
+        // until the autopilot is seen to reboot (its boot clock going back), which clears it.
+        if self.origin().is_none() {
+            self.origin = OriginState::Unknown;
+        }
         for s in &mut self.streams {
             s.requested_at = None;
             s.requests = 0;
@@ -377,6 +401,9 @@ impl AutopilotSession {
             },
             OriginState::Setting(at) if t - at >= ORIGIN_RETRY_S => {
                 if let Some(g) = self.map_origin {
+                    // Ours may have been lost, or the autopilot may hold one already (it then
+                    // refuses ours, once per boot): ask for its origin as well.
+                    out.push(command(mav::MavCmd::MAV_CMD_REQUEST_MESSAGE, 49.0, 0.0));
                     out.push(self.set_origin(&g, ap.system_id, t));
                     self.origin = OriginState::Setting(t);
                 }
@@ -508,6 +535,42 @@ mod tests {
         let out = s.poll(5.0);
         assert_eq!(intervals(&out).iter().map(|i| i.0).collect::<Vec<_>>(), vec![116, 137]);
         assert!(!out.iter().any(|m| matches!(m, mav::MavMessage::SET_GPS_GLOBAL_ORIGIN(_))), "the origin is theirs");
+    }
+
+    #[test]
+    fn a_lost_heartbeat_keeps_the_origin_a_reboot_clears_it_and_a_refused_set_asks_again() {
+        let mut s = AutopilotSession::new(AutopilotConfig::default(), Some(map()));
+        let (h, hb) = autopilot_heartbeat();
+        let att = |ms| mav::MavMessage::ATTITUDE(mav::ATTITUDE_DATA { time_boot_ms: ms, ..Default::default() });
+        s.handle(0.0, &h, &hb);
+        s.handle(0.0, &h, &att(600_000));
+        s.poll(0.0);
+        let theirs = mav::MavMessage::GPS_GLOBAL_ORIGIN(mav::GPS_GLOBAL_ORIGIN_DATA {
+            latitude: 407_460_000,
+            longitude: -740_255_000,
+            ..Default::default()
+        });
+        s.handle(0.5, &h, &theirs);
+        assert!(s.origin().is_some());
+        // Heartbeats lost for 5 s (a lossy link), then back: the origin is still known.
+        s.poll(4.0);
+        assert!(!s.autopilot_alive(4.0));
+        s.handle(5.0, &h, &hb);
+        s.handle(5.0, &h, &att(605_000));
+        assert!(s.origin().is_some() && s.ready_for_estimates(5.0));
+        // The boot clock starts again: a reboot, and the origin must be settled anew.
+        s.handle(6.0, &h, &att(2_000));
+        assert!(s.origin().is_none());
+        s.poll(6.0);
+        // Ours is refused (the autopilot got one elsewhere): every retry also asks for theirs.
+        s.handle(8.0, &h, &hb);
+        s.poll(8.1);
+        s.handle(11.0, &h, &hb);
+        let retry = s.poll(11.2);
+        assert!(retry.iter().any(|m| matches!(m, mav::MavMessage::SET_GPS_GLOBAL_ORIGIN(_))));
+        assert!(retry.iter().any(
+            |m| matches!(m, mav::MavMessage::COMMAND_LONG(c) if c.command == mav::MavCmd::MAV_CMD_REQUEST_MESSAGE && c.param1 == 49.0)
+        ));
     }
 
     #[test]
