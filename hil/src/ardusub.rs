@@ -7,6 +7,7 @@
 
 use oislam::autopilot::intake::MavlinkFramer;
 use oislam::autopilot::{MavlinkEncoder, TelemetrySample};
+use oislam::geometry::Point2;
 use oislam::overhead::Georeference;
 use oislam::sim::vehicle::VehicleState;
 use serde::Serialize;
@@ -404,17 +405,25 @@ impl AutopilotEmulator {
         }
         self.last_estimate = Some((usec, reset_counter, wall_s));
         let (tn, te) = self.truth_ned(truth);
+        // As EKF3 does (CorrectExtNavForSensorOffset): the estimate is of the point at
+        // VISO_POS_X/Y; the vehicle is that lever arm back.
+        let arm =
+            Point2::new(self.param("VISO_POS_X") as f64, self.param("VISO_POS_Y") as f64).rotate(xyzyaw[3] as f64);
         self.received.push(ReceivedEstimate {
             wall_s,
             sim_s: sim_t,
-            north: xyzyaw[0] as f64,
-            east: xyzyaw[1] as f64,
+            north: xyzyaw[0] as f64 - arm.x,
+            east: xyzyaw[1] as f64 - arm.y,
             yaw: xyzyaw[3] as f64,
             true_north: tn,
             true_east: te,
             reset_counter,
             has_covariance,
         });
+    }
+
+    fn param(&self, name: &str) -> f32 {
+        self.params.iter().find(|(n, _)| n == name).map_or(0.0, |p| p.1)
     }
 
     fn send_origin(&mut self, g: &Georeference) {

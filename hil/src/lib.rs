@@ -6,3 +6,4 @@ pub mod ardusub;
 pub mod faults;
 pub mod oculus;
 pub mod serve;
+pub mod sitl;

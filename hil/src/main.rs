@@ -9,6 +9,7 @@ use oislam_hil::ardusub::parse_params;
 use oislam_hil::faults::FaultScenario;
 use oislam_hil::oculus::{Endpoints, SonarEmulator};
 use oislam_hil::serve::{ServeOptions, ServeReport, ServeSockets, serve};
+use oislam_hil::sitl::FollowOptions;
 use std::net::{SocketAddr, TcpListener, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -79,6 +80,33 @@ enum Command {
         /// Where the status datagrams go (the device broadcasts to port 52102).
         #[arg(long, default_value = "127.0.0.1:52102")]
         status_to: SocketAddr,
+        /// Follow ArduSub SITL instead of flying our own vehicle: read its true pose
+        /// (SIM_STATE) from this MAVLink TCP port (e.g. 127.0.0.1:5762, SITL's SERIAL1) and post
+        /// the DVL for it there.
+        #[arg(long)]
+        follow: Option<String>,
+        /// With --follow: fly SITL along the trajectory (GUIDED, SET_POSITION_TARGET_LOCAL_NED).
+        #[arg(long)]
+        drive: bool,
+        /// With --follow: stop after this many seconds.
+        #[arg(long)]
+        duration: Option<f64>,
+        /// With --follow: where the follow report goes (JSON).
+        #[arg(long, default_value = "follow-report.json")]
+        report: PathBuf,
+    },
+    /// Where SITL must start for a trajectory: prints the `--home` / `-l` argument
+    /// (lat,lon,alt,heading); optionally writes the companion configuration for SITL's ports.
+    SitlHome {
+        #[arg(long, default_value = "val-marina")]
+        world: String,
+        #[arg(long, default_value = "fly-through-lr")]
+        trajectory: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Write a companion configuration: autopilot on SITL's TCP 5760, sonar on 52100/52102.
+        #[arg(long)]
+        companion_config: Option<PathBuf>,
     },
 }
 
@@ -159,7 +187,22 @@ fn run(cli: Cli) -> Result<()> {
             print_report(&r);
             Ok(())
         }
-        Command::Sonar { world, trajectory, seed, speed, tcp, status_to } => {
+        Command::SitlHome { world, trajectory, seed, companion_config } => {
+            let world = resolve_world(&world)?;
+            let trajectory = resolve_trajectory(&trajectory, &world, seed)?;
+            if let Some(path) = &companion_config {
+                let at = |p: u16| SocketAddr::from(([127, 0, 0, 1], p));
+                let text = companion_config_text(&world, &trajectory, at(5760), at(52100), at(52102));
+                std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+            }
+            let start = Vehicle::new(&trajectory, VehicleLimits::default()).state;
+            let (lat, lon) = world.georef.ned_to_geodetic(world.georef.local_to_ned(start.pose.translation()));
+            let heading = (start.pose.yaw.to_degrees() + world.georef.x_axis_heading_deg).rem_euclid(360.0);
+            // The home is at the sea surface; the vehicle dives to the trajectory depth.
+            println!("{lat:.7},{lon:.7},0,{heading:.0}");
+            Ok(())
+        }
+        Command::Sonar { world, trajectory, seed, speed, tcp, status_to, follow, drive, duration, report } => {
             anyhow::ensure!(speed > 0.0 && speed <= 100.0, "--speed {speed} must be in (0, 100]");
             let world = resolve_world(&world)?;
             let trajectory = resolve_trajectory(&trajectory, &world, seed)?;
@@ -173,6 +216,24 @@ fn run(cli: Cli) -> Result<()> {
                 endpoints.status.set_broadcast(true)?;
             }
             eprintln!("emulated M750d: data on tcp {}, status to udp {status_to}", endpoints.data.local_addr()?);
+            if let Some(sitl) = follow {
+                let r = oislam_hil::sitl::follow(
+                    world,
+                    &trajectory,
+                    config,
+                    &FollowOptions { sitl: sitl.clone(), drive, duration_s: duration },
+                    &endpoints,
+                    &AtomicBool::new(false),
+                )
+                .with_context(|| format!("following SITL at {sitl}"))?;
+                std::fs::write(&report, serde_json::to_string_pretty(&r)?)
+                    .with_context(|| format!("writing {}", report.display()))?;
+                println!(
+                    "{:.0} s: {} SIM_STATE, {} pings, {} DVL reports; true track {:.2} m from the plan on average, {:.2} m at most",
+                    r.wall_s, r.sim_states, r.pings_sent, r.dvl_reports, r.cross_track_mean_m, r.cross_track_max_m
+                );
+                return Ok(());
+            }
             SonarEmulator::new(world, &trajectory, config, speed).serve(&endpoints, &AtomicBool::new(false))?;
             Ok(())
         }

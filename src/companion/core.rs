@@ -18,6 +18,8 @@ use mavlink::dialects::ardupilotmega as mav;
 
 /// DVL silence after which the estimate is called degraded.
 const DVL_SILENCE_S: f64 = 2.0;
+/// How often the runtime (and the replay) ticks the core.
+pub const TICK_S: f64 = 0.02;
 /// Not two estimates closer than EKF3's 20 ms ExtNav interval.
 const MIN_ESTIMATE_INTERVAL_S: f64 = 0.02;
 
@@ -55,7 +57,6 @@ pub struct Companion {
     /// The DVL's last velocity (forward, starboard, down), for ODOMETRY.
     body_velocity: [f64; 3],
     dvl_degraded: bool,
-    next_estimate: f64,
     last_estimate: Option<f64>,
     now: f64,
 }
@@ -83,7 +84,6 @@ impl Companion {
             last_dvl: None,
             body_velocity: [0.0; 3],
             dvl_degraded: false,
-            next_estimate: 0.0,
             last_estimate: None,
             now: 0.0,
             config,
@@ -142,12 +142,11 @@ impl Companion {
             self.dvl_degraded = true;
             self.session.say(Notice::warning("oislam: estimate degraded, no DVL"));
         }
-        if t >= self.next_estimate {
-            let period = 1.0 / self.config.output.rate_hz;
-            self.next_estimate = if t - self.next_estimate > period { t + period } else { self.next_estimate + period };
-            if self.last_estimate.is_none_or(|l| t - l >= MIN_ESTIMATE_INTERVAL_S) {
-                step.estimate = self.estimate(t);
-            }
+        // Pings drive the estimates; ticks fill in so that none is ever more than the output
+        // period (less a tick) apart, and never land just before a ping's own estimate.
+        let period = 1.0 / self.config.output.rate_hz;
+        if self.last_estimate.is_none_or(|l| t - l >= period - TICK_S) {
+            step.estimate = self.estimate(t);
         }
         self.send(&mut step);
         step
@@ -253,7 +252,10 @@ impl Companion {
         let s = self.config.slam.noise.odometry_sigmas;
         let per_keyframe = since / self.config.slam.keyframe.translation_m.max(0.1);
         let growth = Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2])) * per_keyframe;
-        let offset = self.start + self.origin_offset();
+        // EKF3 takes the position of the point VISO_POS_X/Y names (the DVL, which shares the
+        // parameters with the body odometry) and removes the lever arm itself.
+        let arm = &self.config.slam.dead_reckoning;
+        let offset = self.start + self.origin_offset() + Point2::new(arm.dvl_x_m, arm.dvl_y_m).rotate(pose.yaw);
         let candidate = Candidate {
             t,
             pose: Pose2::new(pose.x + offset.x, pose.y + offset.y, pose.yaw),

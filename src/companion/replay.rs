@@ -15,7 +15,7 @@ use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::Path;
 
-const TICK_NS: u64 = 20_000_000;
+const TICK_NS: u64 = (super::core::TICK_S * 1e9) as u64;
 
 pub struct Replay {
     pub run: OfflineRun,

@@ -57,7 +57,7 @@ pub enum Input {
 }
 
 /// The core's period when nothing arrives: heartbeats, estimates at their rate, flushes.
-const TICK: Duration = Duration::from_millis(20);
+const TICK: Duration = Duration::from_millis((super::core::TICK_S * 1e3) as u64);
 
 /// What a run leaves behind.
 pub struct RunSummary {
