@@ -179,3 +179,51 @@ fn tcpin_autopilot_and_a_sonar_found_by_its_broadcast() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_companion_killed_with_sigkill_leaves_a_recording_that_replays() {
+    let port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let dir = std::env::temp_dir().join(format!("oislam-kill9-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = format!(
+        "[autopilot]\nconnection = \"udpin:127.0.0.1:{port}\"\n[sonar]\naddress = \"127.0.0.1\"\ndata_port = {}\nstatus_port = {}\n[recorder]\ndirectory = \"{}\"\n",
+        TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port(),
+        UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port(),
+        dir.join("rec").display()
+    );
+    std::fs::write(dir.join("c.toml"), config).unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_oislam"))
+        .args(["run", "--config"])
+        .arg(dir.join("c.toml"))
+        .arg("--out")
+        .arg(dir.join("out"))
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let router = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut enc = MavlinkEncoder::new();
+    let start = Instant::now();
+    let mut sent = 0;
+    while start.elapsed() < Duration::from_secs(3) {
+        router.send_to(&heartbeat_and_motion(&mut enc, start.elapsed().as_secs_f64()), ("127.0.0.1", port)).unwrap();
+        sent += 1;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL: nothing is closed or flushed on the way out
+    child.wait().unwrap();
+    let recording = std::fs::read_dir(dir.join("rec")).unwrap().next().expect("a recording").unwrap().path();
+    let replay = oislam::companion::replay::replay_file(
+        &recording,
+        None,
+        200_000_000,
+        CompanionConfig::default(),
+        Box::new(oislam::slam::driver::NoClock),
+        |_| {},
+    )
+    .unwrap();
+    // Flushed at least once a second: at most the last second (50 of 150 datagrams) is lost.
+    let frames = replay.run.mavlink_frames;
+    assert!(frames >= 3 * (sent - 50), "{frames} frames replayed of {} sent", 3 * sent);
+    assert!(!replay.estimates.is_empty());
+    std::fs::remove_dir_all(&dir).ok();
+}
