@@ -20,6 +20,8 @@ use mavlink::dialects::ardupilotmega as mav;
 const DVL_SILENCE_S: f64 = 2.0;
 /// How often the runtime (and the replay) ticks the core.
 pub const TICK_S: f64 = 0.02;
+/// No tick estimate this close before a ping is due.
+const PING_GUARD_S: f64 = 0.03;
 /// Not two estimates closer than EKF3's 20 ms ExtNav interval.
 const MIN_ESTIMATE_INTERVAL_S: f64 = 0.02;
 
@@ -35,6 +37,8 @@ pub struct Step {
 #[derive(Debug, Clone, Copy, Default)]
 struct SonarHealth {
     last_ping: Option<f64>,
+    /// Smoothed time between pings: when the next one is due.
+    ping_interval: Option<f64>,
     pinging: bool,
     temperature_state: u32,
     transmit_failure: bool,
@@ -102,6 +106,10 @@ impl Companion {
         }
         let pinged = self.feeder.pings() > pings_before;
         if pinged {
+            if let Some(l) = self.sonar.last_ping.filter(|&l| t - l < 2.0) {
+                let dt = t - l;
+                self.sonar.ping_interval = Some(self.sonar.ping_interval.map_or(dt, |i| 0.8 * i + 0.2 * dt));
+            }
             self.sonar.last_ping = Some(t);
             if !self.sonar.pinging {
                 self.sonar.pinging = true;
@@ -142,10 +150,15 @@ impl Companion {
             self.dvl_degraded = true;
             self.session.say(Notice::warning("oislam: estimate degraded, no DVL"));
         }
-        // Pings drive the estimates; ticks fill in so that none is ever more than the output
-        // period (less a tick) apart, and never land just before a ping's own estimate.
+        // Pings drive the estimates; ticks fill in so that none is more than the output period
+        // (less a tick) apart, but not just before a ping is due, where they would push the
+        // ping's own estimate under EKF3's 20 ms interval.
         let period = 1.0 / self.config.output.rate_hz;
-        if self.last_estimate.is_none_or(|l| t - l >= period - TICK_S) {
+        let ping_due = match (self.sonar.last_ping, self.sonar.ping_interval) {
+            (Some(l), Some(i)) => (-0.05..PING_GUARD_S).contains(&(l + i - t)),
+            _ => false,
+        };
+        if !ping_due && self.last_estimate.is_none_or(|l| t - l >= period - TICK_S) {
             step.estimate = self.estimate(t);
         }
         self.send(&mut step);
