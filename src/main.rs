@@ -395,6 +395,13 @@ fn replay(
     write_outputs(&r.run, &config.slam, &rep, out).with_context(|| format!("writing {}", out.display()))?;
     std::fs::write(out.join("estimates.csv"), estimates_csv(&r.estimates))
         .with_context(|| format!("writing {}", out.display()))?;
+    std::fs::write(out.join("notices.log"), r.notices.join("\n") + "\n")
+        .with_context(|| format!("writing {}", out.display()))?;
+    println!(
+        "{} bytes would have gone to the autopilot; {} notices in notices.log",
+        r.bytes_to_autopilot,
+        r.notices.len()
+    );
     println!(
         "{} estimates ({} resets, {} held), {:.1} s of recording in {:.1} s = {:.0}x real time, peak memory {} MB",
         r.estimates.len(),
@@ -406,7 +413,7 @@ fn replay(
         peak_memory_mb().map_or("?".into(), |m| format!("{m:.0}"))
     );
     println!(
-        "wrote keyframes.tum, dead_reckoning.tum, map.csv, graph.g2o, config.toml, report.json, estimates.csv in {}",
+        "wrote keyframes.tum, dead_reckoning.tum, map.csv, graph.g2o, config.toml, report.json, estimates.csv, notices.log in {}",
         out.display()
     );
     Ok(())

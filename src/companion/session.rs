@@ -274,6 +274,11 @@ impl AutopilotSession {
                         round_trip_ns: now - ts.ts1,
                         exchanges: self.timesync.exchanges + 1,
                     };
+                    self.say(Notice::log(format!(
+                        "timesync: autopilot clock {:+.3} s from ours, round trip {:.1} ms",
+                        self.timesync.offset_ns as f64 * 1e-9,
+                        self.timesync.round_trip_ns as f64 * 1e-6
+                    )));
                 }
             }
             mav::MavMessage::COMMAND_ACK(ack)
