@@ -5,8 +5,8 @@
 
 use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega as mav;
-use oislam::autopilot::MavlinkEncoder;
 use oislam::autopilot::intake::MavlinkFramer;
+use oislam::autopilot::{MavlinkEncoder, TelemetrySample};
 use oislam::companion::config::{CompanionConfig, MapConfig, OutputMessage};
 use oislam::companion::core::Companion;
 use oislam::overhead::Georeference;
@@ -15,14 +15,7 @@ use oislam::slam::driver::NoClock;
 use oislam::sonar::protocol::MessageHeader;
 
 fn heartbeat() -> mav::MavMessage {
-    mav::MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA {
-        custom_mode: 19,
-        mavtype: mav::MavType::MAV_TYPE_SUBMARINE,
-        autopilot: mav::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-        base_mode: mav::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-        system_status: mav::MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
+    MavlinkEncoder::message(&TelemetrySample::Heartbeat { time_boot_s: 0.0 }).1
 }
 
 /// The autopilot's side: 10 s of a vehicle heading north-east at 0.5 m/s, 2 m deep, with the

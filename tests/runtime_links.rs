@@ -4,8 +4,8 @@
 //! keeps navigating.
 
 use mavlink::dialects::ardupilotmega as mav;
-use oislam::autopilot::MavlinkEncoder;
 use oislam::autopilot::intake::MavlinkFramer;
+use oislam::autopilot::{MavlinkEncoder, TelemetrySample};
 use oislam::companion::config::CompanionConfig;
 use oislam::companion::runtime;
 use oislam::sim::mission::status_message;
@@ -17,17 +17,7 @@ use std::time::{Duration, Instant};
 use tokio::sync::watch;
 
 fn heartbeat_and_motion(enc: &mut MavlinkEncoder, t: f64) -> Vec<u8> {
-    let mut b = enc.encode_message(
-        (1, 1),
-        &mav::MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA {
-            custom_mode: 19,
-            mavtype: mav::MavType::MAV_TYPE_SUBMARINE,
-            autopilot: mav::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-            base_mode: mav::MavModeFlag::empty(),
-            system_status: mav::MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        }),
-    );
+    let mut b = enc.encode(&TelemetrySample::Heartbeat { time_boot_s: t });
     b.extend(enc.encode_message(
         (1, 1),
         &mav::MavMessage::ATTITUDE(mav::ATTITUDE_DATA { time_boot_ms: (t * 1e3) as u32, ..Default::default() }),

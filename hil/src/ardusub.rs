@@ -161,15 +161,8 @@ impl AutopilotEmulator {
     pub fn telemetry(&mut self, sim_t: f64, samples: &[TelemetrySample], dvl_dropout: bool) {
         if sim_t >= self.next_heartbeat {
             self.next_heartbeat = sim_t + 1.0;
-            self.send(&mav::MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA {
-                custom_mode: 19, // MANUAL
-                mavtype: mav::MavType::MAV_TYPE_SUBMARINE,
-                autopilot: mav::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-                base_mode: mav::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
-                    | mav::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                system_status: mav::MavState::MAV_STATE_ACTIVE,
-                mavlink_version: 3,
-            }));
+            let (_, heartbeat) = MavlinkEncoder::message(&TelemetrySample::Heartbeat { time_boot_s: sim_t });
+            self.send(&heartbeat);
         }
         if sim_t >= self.next_timesync {
             // ArduPilot's own TIMESYNC request every 10 s.

@@ -21,17 +21,32 @@ struct Cli {
     command: Command,
 }
 
+/// Which simulated mission: a built-in world or world file, a named trajectory or file, a seed.
+#[derive(clap::Args)]
+struct MissionArgs {
+    #[arg(long, default_value = "val-marina")]
+    world: String,
+    #[arg(long, default_value = "fly-through-lr")]
+    trajectory: String,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+impl MissionArgs {
+    fn resolve(&self) -> Result<(World, Trajectory)> {
+        let world = resolve_world(&self.world)?;
+        let trajectory = resolve_trajectory(&self.trajectory, &world, self.seed)?;
+        Ok((world, trajectory))
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// The whole vehicle: an emulated ArduSub on MAVLink and an emulated M750d, driven by the
     /// simulated mission, with timed faults; a report at the end.
     Serve {
-        #[arg(long, default_value = "val-marina")]
-        world: String,
-        #[arg(long, default_value = "fly-through-lr")]
-        trajectory: String,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        #[command(flatten)]
+        mission: MissionArgs,
         /// Mission seconds per second of wall clock.
         #[arg(long, default_value_t = 1.0)]
         speed: f64,
@@ -65,12 +80,8 @@ enum Command {
     },
     /// An emulated Oculus M750d: status on UDP, data on TCP, images at the simulated pose.
     Sonar {
-        #[arg(long, default_value = "val-marina")]
-        world: String,
-        #[arg(long, default_value = "fly-through-lr")]
-        trajectory: String,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        #[command(flatten)]
+        mission: MissionArgs,
         /// Mission seconds per second of wall clock.
         #[arg(long, default_value_t = 1.0)]
         speed: f64,
@@ -98,12 +109,8 @@ enum Command {
     /// Where SITL must start for a trajectory: prints the `--home` / `-l` argument
     /// (lat,lon,alt,heading); optionally writes the companion configuration for SITL's ports.
     SitlHome {
-        #[arg(long, default_value = "val-marina")]
-        world: String,
-        #[arg(long, default_value = "fly-through-lr")]
-        trajectory: String,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        #[command(flatten)]
+        mission: MissionArgs,
         /// Write a companion configuration: autopilot on SITL's TCP 5760, sonar on 52100/52102.
         #[arg(long)]
         companion_config: Option<PathBuf>,
@@ -123,9 +130,7 @@ fn main() -> std::process::ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Serve {
-            world,
-            trajectory,
-            seed,
+            mission,
             speed,
             duration,
             mavlink_tcp,
@@ -138,9 +143,8 @@ fn run(cli: Cli) -> Result<()> {
             report,
         } => {
             anyhow::ensure!(speed > 0.0 && speed <= 100.0, "--speed {speed} must be in (0, 100]");
-            let world = resolve_world(&world)?;
-            let trajectory = resolve_trajectory(&trajectory, &world, seed)?;
-            let config = MissionConfig { seed, ..MissionConfig::default() };
+            let (world, trajectory) = mission.resolve()?;
+            let config = MissionConfig { seed: mission.seed, ..MissionConfig::default() };
             let length_s = duration.unwrap_or(trajectory.length() / trajectory.speed_mps);
             let faults = match faults.as_deref() {
                 None => FaultScenario::default(),
@@ -187,9 +191,8 @@ fn run(cli: Cli) -> Result<()> {
             print_report(&r);
             Ok(())
         }
-        Command::SitlHome { world, trajectory, seed, companion_config } => {
-            let world = resolve_world(&world)?;
-            let trajectory = resolve_trajectory(&trajectory, &world, seed)?;
+        Command::SitlHome { mission, companion_config } => {
+            let (world, trajectory) = mission.resolve()?;
             if let Some(path) = &companion_config {
                 let at = |p: u16| SocketAddr::from(([127, 0, 0, 1], p));
                 let text = companion_config_text(&world, &trajectory, at(5760), at(52100), at(52102));
@@ -202,11 +205,10 @@ fn run(cli: Cli) -> Result<()> {
             println!("{lat:.7},{lon:.7},0,{heading:.0}");
             Ok(())
         }
-        Command::Sonar { world, trajectory, seed, speed, tcp, status_to, follow, drive, duration, report } => {
+        Command::Sonar { mission, speed, tcp, status_to, follow, drive, duration, report } => {
             anyhow::ensure!(speed > 0.0 && speed <= 100.0, "--speed {speed} must be in (0, 100]");
-            let world = resolve_world(&world)?;
-            let trajectory = resolve_trajectory(&trajectory, &world, seed)?;
-            let config = MissionConfig { seed, ..MissionConfig::default() };
+            let (world, trajectory) = mission.resolve()?;
+            let config = MissionConfig { seed: mission.seed, ..MissionConfig::default() };
             let endpoints = Endpoints {
                 data: TcpListener::bind(tcp).with_context(|| format!("binding {tcp}"))?,
                 status: UdpSocket::bind("0.0.0.0:0")?,

@@ -452,15 +452,13 @@ mod tests {
 
     fn autopilot_heartbeat() -> (MavHeader, mav::MavMessage) {
         let h = MavHeader { system_id: 1, component_id: 1, sequence: 0 };
-        let m = mav::MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA {
-            custom_mode: 19,
-            mavtype: mav::MavType::MAV_TYPE_SUBMARINE,
-            autopilot: mav::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-            base_mode: mav::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-            system_status: mav::MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        });
-        (h, m)
+        (
+            h,
+            crate::autopilot::MavlinkEncoder::message(&crate::autopilot::TelemetrySample::Heartbeat {
+                time_boot_s: 0.0,
+            })
+            .1,
+        )
     }
 
     fn map() -> Georeference {

@@ -77,6 +77,43 @@ pub struct Imported {
 
 const CHUNK: usize = 1 << 16;
 
+/// An input read in chunks until its end, counting what was consumed.
+struct Chunked<R: Read> {
+    input: R,
+    what: &'static str,
+    offset: u64,
+    done: bool,
+}
+
+impl<R: Read> Chunked<R> {
+    fn new(input: R, what: &'static str) -> Self {
+        Self { input, what, offset: 0, done: false }
+    }
+
+    /// The next chunk, `Ok(None)` at the end (and ever after), or the read error (once).
+    fn next_chunk(&mut self) -> Result<Option<Vec<u8>>, RecordError> {
+        if self.done {
+            return Ok(None);
+        }
+        let mut chunk = vec![0u8; CHUNK];
+        match self.input.read(&mut chunk) {
+            Ok(0) => {
+                self.done = true;
+                Ok(None)
+            }
+            Ok(n) => {
+                self.offset += n as u64;
+                chunk.truncate(n);
+                Ok(Some(chunk))
+            }
+            Err(source) => {
+                self.done = true;
+                Err(RecordError::Io { path: self.what.into(), source })
+            }
+        }
+    }
+}
+
 /// A tlog, streamed: MAVLink records with times in nanoseconds on the log's clock, kept
 /// monotonic where the log's wall clock stepped back.
 pub struct TlogSource<R: Read> {
@@ -139,26 +176,17 @@ impl<R: Read> Iterator for TlogSource<R> {
 /// A raw Oculus TCP dump, streamed: it has no times, so its messages are spaced `interval_ns`
 /// apart from `start_ns`.
 pub struct OculusDumpSource<R: Read> {
-    input: R,
+    input: Chunked<R>,
     framer: Framer,
     start_ns: u64,
     interval_ns: u64,
-    offset: u64,
-    done: bool,
     pub summary: ImportSummary,
 }
 
 impl<R: Read> OculusDumpSource<R> {
     pub fn new(input: R, start_ns: u64, interval_ns: u64) -> Self {
-        Self {
-            input,
-            framer: Framer::new(),
-            start_ns,
-            interval_ns,
-            offset: 0,
-            done: false,
-            summary: ImportSummary::default(),
-        }
+        let input = Chunked::new(input, "oculus dump");
+        Self { input, framer: Framer::new(), start_ns, interval_ns, summary: ImportSummary::default() }
     }
 }
 
@@ -171,7 +199,8 @@ impl<R: Read> Iterator for OculusDumpSource<R> {
                 Ok(Some(frame)) => {
                     let t_ns = self.start_ns + self.summary.records * self.interval_ns;
                     self.summary.records += 1;
-                    return Some(Ok(Imported { stream: Stream::OculusTcp, t_ns, bytes: frame, offset: self.offset }));
+                    let offset = self.input.offset;
+                    return Some(Ok(Imported { stream: Stream::OculusTcp, t_ns, bytes: frame, offset }));
                 }
                 Ok(None) => {}
                 Err(crate::sonar::FramingError::Garbage { skipped, .. }) => {
@@ -183,20 +212,10 @@ impl<R: Read> Iterator for OculusDumpSource<R> {
                     continue;
                 }
             }
-            if self.done {
-                return None;
-            }
-            let mut chunk = vec![0u8; CHUNK];
-            match self.input.read(&mut chunk) {
-                Ok(0) => self.done = true,
-                Ok(n) => {
-                    self.offset += n as u64;
-                    self.framer.push(&chunk[..n]);
-                }
-                Err(source) => {
-                    self.done = true;
-                    return Some(Err(RecordError::Io { path: "oculus dump".into(), source }));
-                }
+            match self.input.next_chunk() {
+                Ok(Some(chunk)) => self.framer.push(&chunk),
+                Ok(None) => return None,
+                Err(e) => return Some(Err(e)),
             }
         }
     }
