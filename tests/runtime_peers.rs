@@ -18,19 +18,31 @@ fn free_udp_port() -> u16 {
 }
 
 #[test]
-fn oislam_run_talks_to_a_pymavlink_autopilot_and_stops_on_sigterm() {
+fn oislam_run_talks_to_a_pymavlink_autopilot_on_tcp_and_stops_on_sigterm() {
+    against_pymavlink("tcp");
+}
+
+#[test]
+fn oislam_run_talks_to_a_pymavlink_autopilot_on_a_serial_port() {
+    against_pymavlink("serial");
+}
+
+fn against_pymavlink(transport: &str) {
     if !Command::new("python3").args(["-c", "import pymavlink"]).status().is_ok_and(|s| s.success()) {
         eprintln!("SKIPPED: python3 cannot import pymavlink");
         return;
     }
-    let dir = std::env::temp_dir().join(format!("oislam-peers-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("oislam-peers-{transport}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/autopilot_peer.py");
-    let mut peer = Command::new("python3").arg(script).arg("8").stdout(Stdio::piped()).spawn().unwrap();
+    let mut peer = Command::new("python3").arg(script).args(["8", transport]).stdout(Stdio::piped()).spawn().unwrap();
     let mut lines = BufReader::new(peer.stdout.take().unwrap()).lines();
-    let port: u16 = lines.next().unwrap().unwrap().trim().parse().unwrap();
+    let place = lines.next().unwrap().unwrap().trim().to_string();
+    // The peer's TCP port, or the pseudo-terminal standing in for the Pixhawk's serial port.
+    let connection =
+        if transport == "serial" { format!("serial:{place}:115200") } else { format!("tcpout:127.0.0.1:{place}") };
     let config = format!(
-        "[autopilot]\nconnection = \"tcpout:127.0.0.1:{port}\"\n\n\
+        "[autopilot]\nconnection = \"{connection}\"\n\n\
          [sonar]\naddress = \"127.0.0.1\"\ndata_port = {}\nstatus_port = {}\n\n\
          [map]\ninitial_north_m = 10.0\ninitial_east_m = -5.0\ninitial_heading_deg = 0.0\n\n\
          [map.georef]\nlatitude_deg = 40.746\nlongitude_deg = -74.0255\n\n\

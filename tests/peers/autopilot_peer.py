@@ -1,31 +1,62 @@
 """A minimal ArduSub stand-in written with pymavlink (an implementation nobody here wrote).
 
-It listens on TCP, prints its port, and when `oislam run` connects it plays the autopilot:
+It listens on TCP and prints its port (or, with `serial`, opens a pseudo-terminal and prints
+its device), and when `oislam run` connects it plays the autopilot:
 heartbeat as a submarine, ATTITUDE and the DVL's VISION_POSITION_DELTA, answers
 GPS_GLOBAL_ORIGIN requests after accepting SET_GPS_GLOBAL_ORIGIN, acknowledges commands.
 It decodes everything the companion sends and prints a JSON summary when done.
 """
 import json
-import math
+import os
+import pty
 import socket
 import sys
 import time
+import tty
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 8.0
-server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-server.bind(("127.0.0.1", 0))
-server.listen(1)
-print(server.getsockname()[1], flush=True)
-server.settimeout(20)
-conn, _ = server.accept()
-conn.setblocking(False)
+over_serial = len(sys.argv) > 2 and sys.argv[2] == "serial"
+
+if over_serial:
+    # A pseudo-terminal stands in for the Pixhawk's USB/telemetry serial port.
+    master, slave = pty.openpty()
+    tty.setraw(slave)
+    print(os.ttyname(slave), flush=True)
+    os.set_blocking(master, False)
+
+    def send(b):
+        while b:
+            try:
+                b = b[os.write(master, b):]
+            except BlockingIOError:
+                time.sleep(0.001)
+
+    def receive():
+        try:
+            return os.read(master, 4096)
+        except (BlockingIOError, OSError):
+            raise BlockingIOError
+else:
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    print(server.getsockname()[1], flush=True)
+    server.settimeout(20)
+    conn, _ = server.accept()
+    conn.setblocking(False)
+
+    def send(b):
+        conn.sendall(b)
+
+    def receive():
+        return conn.recv(4096)
 
 
 class Sink:
     def write(self, b):
-        conn.sendall(b)
+        send(b)
 
 
 ap = mavlink2.MAVLink(Sink(), srcSystem=1, srcComponent=1)
@@ -61,11 +92,13 @@ while time.time() - start < seconds:
         dvl.vision_position_delta_send(0, 100000, [0.0, 0.0, 0.0], [0.05, 0.0, 0.0], 90.0)
         ap.scaled_pressure2_send(int(t * 1000) + 100000, 1013.25 + 0.01 * 1025 * 9.80665 * 2.0, 0.0, 1500)
     try:
-        data = conn.recv(4096)
+        data = receive()
     except BlockingIOError:
         time.sleep(0.005)
         continue
     if not data:
+        if over_serial:
+            continue
         break
     for m in parser.parse_buffer(data) or []:
         kind = m.get_type()
