@@ -217,3 +217,35 @@ fn a_companion_killed_with_sigkill_leaves_a_recording_that_replays() {
     assert!(!replay.estimates.is_empty());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn udpout_reaches_an_autopilot_that_answers_whoever_writes() {
+    // The companion sends first (udpout); the autopilot side answers the address it heard from.
+    let autopilot = UdpSocket::bind("127.0.0.1:0").unwrap();
+    autopilot.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
+    let mut config = CompanionConfig::default();
+    config.autopilot.connection = format!("udpout:{}", autopilot.local_addr().unwrap());
+    config.sonar.address = "127.0.0.1".into();
+    config.sonar.data_port = TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    config.sonar.status_port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    config.recorder.directory = unwritable();
+    let (got, _) = with_companion(config, || {
+        let (mut enc, mut framer, mut got) = (MavlinkEncoder::new(), MavlinkFramer::new(), Vec::new());
+        let mut buf = [0u8; 4096];
+        let mut companion = None;
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(3) {
+            if let Ok((n, from)) = autopilot.recv_from(&mut buf) {
+                companion = Some(from);
+                messages(&mut framer, &buf[..n], &mut got);
+            }
+            if let Some(to) = companion {
+                autopilot.send_to(&heartbeat_and_motion(&mut enc, start.elapsed().as_secs_f64()), to).unwrap();
+            }
+        }
+        got
+    });
+    assert!(got.iter().filter(|m| matches!(m, mav::MavMessage::HEARTBEAT(_))).count() >= 2);
+    assert!(got.iter().any(|m| matches!(m, mav::MavMessage::COMMAND_LONG(_))), "the companion heard the autopilot");
+    assert!(got.iter().any(|m| matches!(m, mav::MavMessage::VISION_POSITION_ESTIMATE(_))));
+}
