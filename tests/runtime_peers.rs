@@ -27,6 +27,11 @@ fn oislam_run_talks_to_a_pymavlink_autopilot_on_a_serial_port() {
     against_pymavlink("serial");
 }
 
+#[test]
+fn oislam_run_signs_everything_it_sends_and_pymavlink_verifies_it() {
+    against_pymavlink("signed");
+}
+
 fn against_pymavlink(transport: &str) {
     if !Command::new("python3").args(["-c", "import pymavlink"]).status().is_ok_and(|s| s.success()) {
         eprintln!("SKIPPED: python3 cannot import pymavlink");
@@ -35,14 +40,23 @@ fn against_pymavlink(transport: &str) {
     let dir = std::env::temp_dir().join(format!("oislam-peers-{transport}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/autopilot_peer.py");
-    let mut peer = Command::new("python3").arg(script).args(["8", transport]).stdout(Stdio::piped()).spawn().unwrap();
+    let signed = transport == "signed";
+    let mut peer = Command::new("python3");
+    peer.arg(script).arg("8");
+    if signed {
+        peer.args(["tcp", "harbour passphrase"]);
+    } else {
+        peer.arg(transport);
+    }
+    let mut peer = peer.stdout(Stdio::piped()).spawn().unwrap();
     let mut lines = BufReader::new(peer.stdout.take().unwrap()).lines();
     let place = lines.next().unwrap().unwrap().trim().to_string();
     // The peer's TCP port, or the pseudo-terminal standing in for the Pixhawk's serial port.
     let connection =
         if transport == "serial" { format!("serial:{place}:115200") } else { format!("tcpout:127.0.0.1:{place}") };
+    let signing = if signed { "signing_passphrase = \"harbour passphrase\"\n" } else { "" };
     let config = format!(
-        "[autopilot]\nconnection = \"{connection}\"\n\n\
+        "[autopilot]\nconnection = \"{connection}\"\n{signing}\n\
          [sonar]\naddress = \"127.0.0.1\"\ndata_port = {}\nstatus_port = {}\n\n\
          [map]\ninitial_north_m = 10.0\ninitial_east_m = -5.0\ninitial_heading_deg = 0.0\n\n\
          [map.georef]\nlatitude_deg = 40.746\nlongitude_deg = -74.0255\n\n\
@@ -78,7 +92,11 @@ fn against_pymavlink(transport: &str) {
     assert!(exit.success(), "oislam run failed after SIGTERM:\n{log}");
 
     let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
-    assert_eq!(s["bad"], 0, "pymavlink found bad frames");
+    assert_eq!(s["bad"], 0, "pymavlink found bad frames (or, signed, a bad or missing signature)");
+    assert_eq!(s["bad_signatures"], 0);
+    if signed {
+        assert!(s["good_signatures"].as_u64().unwrap() > 50, "{}", s["good_signatures"]);
+    }
     let hb = s["heartbeats"].as_array().unwrap();
     assert!(hb.len() >= 5, "{} heartbeats in 8 s", hb.len());
     // System 1 (the vehicle's), component 197, MAV_TYPE_ONBOARD_CONTROLLER (18), MAV_AUTOPILOT_INVALID (8).

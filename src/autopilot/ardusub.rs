@@ -15,10 +15,12 @@ pub const DVL_COMPID: u8 = 0;
 
 const G: f64 = 9.80665;
 
-/// Turns samples into MAVLink 2 frames, keeping one sequence counter per sender.
-#[derive(Debug, Default)]
+/// Turns samples into MAVLink 2 frames, keeping one sequence counter per sender; signs them
+/// (MAVLink 2 message signing) when given a key.
+#[derive(Default)]
 pub struct MavlinkEncoder {
     sequence: HashMap<(u8, u8), u8>,
+    signing: Option<mavlink::SigningData>,
 }
 
 fn ms(t: f64) -> u32 {
@@ -32,6 +34,13 @@ fn sat_i16(v: f64) -> i16 {
 impl MavlinkEncoder {
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// An encoder that signs every frame with `secret_key` on `link_id` (the signature's time
+    /// stamp is the wall clock, as the MAVLink signing specification requires).
+    pub fn signing(secret_key: [u8; 32], link_id: u8) -> Self {
+        let config = mavlink::SigningConfig::new(secret_key, link_id, true, false);
+        Self { sequence: HashMap::new(), signing: Some(mavlink::SigningData::from_config(config)) }
     }
 
     /// The sender and message ArduSub (or the DVL extension) would send for this sample.
@@ -123,7 +132,8 @@ impl MavlinkEncoder {
         let header = MavHeader { system_id: sys as _, component_id: comp, sequence: *seq };
         *seq = seq.wrapping_add(1);
         let mut out = Vec::with_capacity(64);
-        mavlink::write_versioned_msg(&mut out, MavlinkVersion::V2, header, msg).expect("writing to a Vec");
+        mavlink::write_versioned_msg_signed(&mut out, MavlinkVersion::V2, header, msg, self.signing.as_ref())
+            .expect("writing to a Vec");
         out
     }
 }

@@ -34,6 +34,10 @@ pub struct AutopilotConfig {
     pub water_density: f64,
     /// Air pressure at the surface, Pa: depth = (pressure - this) / (density g).
     pub surface_pressure_pa: f64,
+    /// MAVLink 2 signing of everything sent, with the key the ground station tools derive from
+    /// a passphrase (SHA-256 of it, as MAVProxy's and Mission Planner's `signing setup`); the
+    /// same must be set up on the autopilot. None: unsigned.
+    pub signing_passphrase: Option<String>,
     /// Requested rates (MAV_CMD_SET_MESSAGE_INTERVAL), Hz.
     pub attitude_rate_hz: f64,
     pub imu_rate_hz: f64,
@@ -49,6 +53,7 @@ impl Default for AutopilotConfig {
             pressure_instance: 2,
             water_density: 1025.0,
             surface_pressure_pa: 101_325.0,
+            signing_passphrase: None,
             attitude_rate_hz: 25.0,
             imu_rate_hz: 25.0,
             pressure_rate_hz: 10.0,
@@ -208,6 +213,14 @@ fn need(problems: &mut Vec<String>, ok: bool, message: String) {
     }
 }
 
+impl AutopilotConfig {
+    /// The signing key: SHA-256 of the passphrase.
+    pub fn signing_key(&self) -> Option<[u8; 32]> {
+        use sha2::Digest;
+        self.signing_passphrase.as_ref().map(|p| sha2::Sha256::digest(p.as_bytes()).into())
+    }
+}
+
 impl CompanionConfig {
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let name = path.display().to_string();
@@ -254,6 +267,9 @@ impl CompanionConfig {
             (80_000.0..=110_000.0).contains(&a.surface_pressure_pa),
             format!("autopilot.surface_pressure_pa: {} Pa is not air pressure at sea level", a.surface_pressure_pa),
         );
+        if a.signing_passphrase.as_ref().is_some_and(|p| p.is_empty()) {
+            p.push("autopilot.signing_passphrase: empty; leave it out for unsigned MAVLink".into());
+        }
         for (k, v) in [
             ("attitude_rate_hz", a.attitude_rate_hz),
             ("imu_rate_hz", a.imu_rate_hz),

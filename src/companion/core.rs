@@ -78,7 +78,7 @@ impl Companion {
             feeder: Feeder::new(config.slam.clone(), clock),
             session: AutopilotSession::new(config.autopilot.clone(), map),
             estimates: EstimateStream::new(config.output.clone()),
-            encoder: MavlinkEncoder::new(),
+            encoder: config.autopilot.signing_key().map_or_else(MavlinkEncoder::new, |k| MavlinkEncoder::signing(k, 0)),
             start,
             map,
             depth: None,

@@ -6,6 +6,7 @@ heartbeat as a submarine, ATTITUDE and the DVL's VISION_POSITION_DELTA, answers
 GPS_GLOBAL_ORIGIN requests after accepting SET_GPS_GLOBAL_ORIGIN, acknowledges commands.
 It decodes everything the companion sends and prints a JSON summary when done.
 """
+import hashlib
 import json
 import os
 import pty
@@ -18,6 +19,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 8.0
 over_serial = len(sys.argv) > 2 and sys.argv[2] == "serial"
+# With a passphrase, everything from the companion must carry a valid MAVLink 2 signature
+# (key = SHA-256 of the passphrase, as MAVProxy's `signing setup` derives it).
+passphrase = sys.argv[3] if len(sys.argv) > 3 else None
 
 if over_serial:
     # A pseudo-terminal stands in for the Pixhawk's USB/telemetry serial port.
@@ -64,6 +68,8 @@ ap.robust_parsing = True
 dvl = mavlink2.MAVLink(Sink(), srcSystem=255, srcComponent=0)
 parser = mavlink2.MAVLink(None)
 parser.robust_parsing = True
+if passphrase is not None:
+    parser.signing.secret_key = hashlib.sha256(passphrase.encode("utf-8")).digest()
 
 summary = {
     "heartbeats": [],
@@ -128,4 +134,6 @@ while time.time() - start < seconds:
         elif kind == "TIMESYNC" and m.tc1 == 0:
             summary["timesync_requests"] += 1
             ap.timesync_send(int(time.time() * 1e9), m.ts1)
+summary["good_signatures"] = parser.signing.goodsig_count
+summary["bad_signatures"] = parser.signing.badsig_count
 print(json.dumps(summary), flush=True)
