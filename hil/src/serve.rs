@@ -235,17 +235,19 @@ pub fn serve(
         for (f, o) in faults.fault.iter().zip(outcomes.iter_mut()) {
             if o.started_wall_s.is_none() && sim_t >= f.at_s {
                 o.started_wall_s = Some(wall);
-                fault_log.push(format!(
-                    "{wall:.3} s wall ({sim_t:.1} s mission): {:?} starts for {} s",
-                    f.kind, f.duration_s
-                ));
+                let line =
+                    format!("{wall:.3} s wall ({sim_t:.1} s mission): {:?} starts for {} s", f.kind, f.duration_s);
+                eprintln!("fault: {line}");
+                fault_log.push(line);
                 if f.kind == FaultKind::SonarTcpReset {
                     sonar.reset_connection();
                 }
             }
             if o.ended_wall_s.is_none() && o.started_wall_s.is_some() && sim_t >= f.end_s() {
                 o.ended_wall_s = Some(wall);
-                fault_log.push(format!("{wall:.3} s wall ({sim_t:.1} s mission): {:?} ends", f.kind));
+                let line = format!("{wall:.3} s wall ({sim_t:.1} s mission): {:?} ends", f.kind);
+                eprintln!("fault: {line}");
+                fault_log.push(line);
             }
         }
         let active = |k| faults.any_active(k, sim_t);
