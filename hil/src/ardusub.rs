@@ -47,7 +47,8 @@ pub struct ReceivedEstimate {
     pub true_north: f64,
     pub true_east: f64,
     pub reset_counter: u8,
-    pub has_covariance: bool,
+    /// Horizontal position sigma the companion stated, sqrt(var north + var east); NaN if none.
+    pub position_sigma_m: f64,
 }
 
 /// What EKF3 would have said about the companion's messages.
@@ -323,7 +324,7 @@ impl AutopilotEmulator {
             }
             mav::MavMessage::VISION_POSITION_ESTIMATE(v) => {
                 self.checks.vision_position_estimates += 1;
-                let cov = v.covariance[0].is_finite();
+                let cov = ((v.covariance[0] + v.covariance[6]) as f64).sqrt();
                 self.take_estimate(
                     accepted_sender,
                     v.usec,
@@ -345,7 +346,7 @@ impl AutopilotEmulator {
                 }
                 let [w, x, y, z] = o.q;
                 let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
-                let cov = o.pose_covariance[0].is_finite();
+                let cov = ((o.pose_covariance[0] + o.pose_covariance[6]) as f64).sqrt();
                 self.take_estimate(
                     accepted_sender,
                     o.time_usec,
@@ -368,7 +369,7 @@ impl AutopilotEmulator {
         usec: u64,
         xyzyaw: [f32; 4],
         reset_counter: u8,
-        has_covariance: bool,
+        position_sigma_m: f64,
         wall_s: f64,
         sim_t: f64,
         truth: &VehicleState,
@@ -411,7 +412,7 @@ impl AutopilotEmulator {
             true_north: tn,
             true_east: te,
             reset_counter,
-            has_covariance,
+            position_sigma_m,
         });
     }
 

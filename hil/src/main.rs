@@ -179,11 +179,19 @@ fn run(cli: Cli) -> Result<()> {
             let r = serve(world, &trajectory, config, options, sockets, &AtomicBool::new(false))?;
             std::fs::write(&report, serde_json::to_string_pretty(&r)?)
                 .with_context(|| format!("writing {}", report.display()))?;
-            let mut csv = String::from("wall_s,sim_s,north,east,yaw,true_north,true_east,reset_counter\n");
+            let mut csv = String::from("wall_s,sim_s,north,east,yaw,true_north,true_east,sigma_m,reset_counter\n");
             for e in &r.estimates {
                 csv.push_str(&format!(
-                    "{:.4},{:.3},{:.3},{:.3},{:.4},{:.3},{:.3},{}\n",
-                    e.wall_s, e.sim_s, e.north, e.east, e.yaw, e.true_north, e.true_east, e.reset_counter
+                    "{:.4},{:.3},{:.3},{:.3},{:.4},{:.3},{:.3},{:.3},{}\n",
+                    e.wall_s,
+                    e.sim_s,
+                    e.north,
+                    e.east,
+                    e.yaw,
+                    e.true_north,
+                    e.true_east,
+                    e.position_sigma_m,
+                    e.reset_counter
                 ));
             }
             let csv_path = report.with_extension("estimates.csv");
@@ -284,10 +292,11 @@ fn print_report(r: &ServeReport) {
         r.latency_after_ping_ms.p95
     );
     println!(
-        "error against truth: MAE {:.2} m, RMSE {:.2} m, max {:.2} m; {} resets; EKF rejected {} (non-finite {}, time {}, sender {}, frames {})",
+        "error against truth: MAE {:.2} m, RMSE {:.2} m, max {:.2} m, {:.0} % within 3 stated sigmas; {} resets; EKF rejected {} (non-finite {}, time {}, sender {}, frames {})",
         r.position_mae_m,
         r.position_rmse_m,
         r.position_max_m,
+        100.0 * r.within_3_sigma,
         r.ekf.resets,
         r.ekf.rejected_non_finite + r.ekf.rejected_time_not_increasing + r.ekf.rejected_sender + r.ekf.rejected_frames,
         r.ekf.rejected_non_finite,

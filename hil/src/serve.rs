@@ -77,6 +77,9 @@ pub struct ServeReport {
     pub position_mae_m: f64,
     pub position_rmse_m: f64,
     pub position_max_m: f64,
+    /// Share of estimates whose error is within three of their stated sigmas (a consistent
+    /// covariance keeps this near 1; EKF3 weighs the estimates by it).
+    pub within_3_sigma: f64,
     pub pings_sent: u64,
     pub fires_received: u64,
     pub sonar_connections: u64,
@@ -330,6 +333,11 @@ pub fn serve(
         _ => 0.0,
     };
     let (mae, rmse, max) = error_stats(received);
+    let within = received
+        .iter()
+        .filter(|r| (r.north - r.true_north).hypot(r.east - r.true_east) <= 3.0 * r.position_sigma_m)
+        .count() as f64
+        / received.len().max(1) as f64;
     Ok(ServeReport {
         mission_s: sim_t,
         wall_s,
@@ -341,6 +349,7 @@ pub fn serve(
         position_mae_m: mae,
         position_rmse_m: rmse,
         position_max_m: max,
+        within_3_sigma: within,
         pings_sent: pings,
         fires_received: fires,
         sonar_connections,
