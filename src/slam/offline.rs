@@ -51,6 +51,66 @@ impl OfflineRun {
     }
 }
 
+/// At most this many lost DVL reports in a row are bridged (2 s at 5 Hz); a longer loss is left
+/// as a gap rather than guessed.
+const MAX_BRIDGED_REPORTS: u8 = 10;
+
+/// What a frame's sequence number says about the link from its sender.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum LinkEvent {
+    /// In order, or the sender's numbers are not (yet) seen to advance one by one.
+    Next,
+    /// This many frames from the sender went missing just before this one.
+    Lost(u8),
+    /// The same number again: a duplicate.
+    Repeat,
+    /// Behind the last one: reordered.
+    Late,
+}
+
+/// Sequence numbers per sender. Only a sender whose numbers have been seen to step by one is
+/// judged (some senders, such as REST bridges, may send a constant number).
+#[derive(Debug, Default)]
+struct SequenceWatch {
+    senders: std::collections::HashMap<(u32, u8), (u8, u32)>,
+}
+
+/// Consecutive steps of one before a sender's numbers are trusted.
+const SEQUENCE_TRUST: u32 = 10;
+
+impl SequenceWatch {
+    fn observe(&mut self, h: &MavHeader) -> LinkEvent {
+        let entry = self.senders.entry((h.system_id, h.component_id));
+        let (last, steady) = match entry {
+            std::collections::hash_map::Entry::Vacant(v) => {
+                v.insert((h.sequence, 0));
+                return LinkEvent::Next;
+            }
+            std::collections::hash_map::Entry::Occupied(o) => o.into_mut(),
+        };
+        let diff = h.sequence.wrapping_sub(*last);
+        let trusted = *steady >= SEQUENCE_TRUST;
+        let event = match diff {
+            1 => LinkEvent::Next,
+            0 if trusted => LinkEvent::Repeat,
+            d if trusted && d >= 128 => LinkEvent::Late,
+            d if trusted => LinkEvent::Lost(d - 1),
+            _ => LinkEvent::Next,
+        };
+        *steady = if diff == 1 {
+            steady.saturating_add(1)
+        } else if trusted {
+            *steady
+        } else {
+            0
+        };
+        if !matches!(event, LinkEvent::Repeat | LinkEvent::Late) {
+            *last = h.sequence;
+        }
+        event
+    }
+}
+
 /// What one record gave.
 #[derive(Debug, Default)]
 pub struct Fed {
@@ -76,6 +136,10 @@ pub struct Feeder {
     backwards: u64,
     bad_pings: u64,
     last_dvl: Option<f64>,
+    sequences: SequenceWatch,
+    dvl_repeats: u64,
+    dvl_late: u64,
+    dvl_bridged: u64,
     last_speed_estimate: Option<f64>,
     longest_dvl_gap: f64,
 }
@@ -95,6 +159,10 @@ impl Feeder {
             backwards: 0,
             bad_pings: 0,
             last_dvl: None,
+            sequences: SequenceWatch::default(),
+            dvl_repeats: 0,
+            dvl_late: 0,
+            dvl_bridged: 0,
             last_speed_estimate: None,
             longest_dvl_gap: 0.0,
         }
@@ -115,7 +183,10 @@ impl Feeder {
             Stream::Mavlink => {
                 self.mavlink.push(payload);
                 while let Some((header, m)) = self.mavlink.next_message() {
+                    let link = self.sequences.observe(&header);
                     match sample_of(&m) {
+                        Some(TelemetrySample::Dvl(_)) if link == LinkEvent::Repeat => self.dvl_repeats += 1,
+                        Some(TelemetrySample::Dvl(_)) if link == LinkEvent::Late => self.dvl_late += 1,
                         Some(TelemetrySample::Attitude(a)) => {
                             let t = self.boot.to_monotonic(a.time_boot_s, arrival);
                             self.slam.add_attitude(t, a.yaw, a.yaw_rate)
@@ -125,7 +196,17 @@ impl Feeder {
                                 self.longest_dvl_gap = self.longest_dvl_gap.max(arrival - l);
                             }
                             self.last_dvl = Some(arrival);
-                            self.slam.add_dvl(arrival, d.dt_s, [d.position_delta[0], d.position_delta[1]]);
+                            // Reports lost on the link took their displacement with them: the
+                            // vehicle is taken to have kept this report's velocity over them.
+                            let n = match link {
+                                LinkEvent::Lost(k) if k <= MAX_BRIDGED_REPORTS => {
+                                    self.dvl_bridged += k as u64;
+                                    1.0 + k as f64
+                                }
+                                _ => 1.0,
+                            };
+                            let delta = [d.position_delta[0] * n, d.position_delta[1] * n];
+                            self.slam.add_dvl(arrival, d.dt_s * n, delta);
                             if let Some(p) = self.slam.dead_reckoning.pose_at(arrival)
                                 && self.dead_reckoning.stamps.last().is_none_or(|&t| arrival > t)
                             {
@@ -206,6 +287,12 @@ impl Feeder {
                 self.backwards
             ));
         }
+        if self.dvl_repeats + self.dvl_late + self.dvl_bridged > 0 {
+            warnings.push(format!(
+                "DVL reports on the link: {} duplicated and {} late were dropped, {} lost were bridged at the next report's velocity",
+                self.dvl_repeats, self.dvl_late, self.dvl_bridged
+            ));
+        }
         if self.longest_dvl_gap > 5.0 {
             warnings.push(format!(
                 "the DVL was silent for up to {:.1} s; dead reckoning bridged the gap",
@@ -257,4 +344,38 @@ pub fn run_recording(
         warnings.push(format!("the recording is cut off at byte {off}; everything before it was used"));
     }
     Ok(feeder.finish(warnings))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn h(sequence: u8) -> MavHeader {
+        MavHeader { system_id: 255, component_id: 0, sequence }
+    }
+
+    #[test]
+    fn sequence_numbers_tell_lost_repeated_and_late_frames_once_trusted() {
+        let mut w = SequenceWatch::default();
+        // A sender stuck at 0 (a REST bridge) is never judged.
+        for _ in 0..20 {
+            assert_eq!(w.observe(&MavHeader { system_id: 9, component_id: 9, sequence: 0 }), LinkEvent::Next);
+        }
+        // Not yet trusted: a jump passes as is.
+        assert_eq!(w.observe(&h(250)), LinkEvent::Next);
+        assert_eq!(w.observe(&h(3)), LinkEvent::Next);
+        for s in 4..=14 {
+            assert_eq!(w.observe(&h(s)), LinkEvent::Next);
+        }
+        assert_eq!(w.observe(&h(14)), LinkEvent::Repeat);
+        assert_eq!(w.observe(&h(17)), LinkEvent::Lost(2));
+        assert_eq!(w.observe(&h(16)), LinkEvent::Late);
+        assert_eq!(w.observe(&h(18)), LinkEvent::Next);
+        // Across the wrap of the 8-bit counter.
+        let mut s = 18u8;
+        for _ in 0..300 {
+            s = s.wrapping_add(1);
+            assert_eq!(w.observe(&h(s)), LinkEvent::Next);
+        }
+    }
 }
