@@ -319,7 +319,8 @@ fn run_companion(config: &Path, out: &Path, level: tracing::Level) -> Result<()>
     let config = CompanionConfig::load(config)?;
     let summary = oislam::companion::runtime::run(config.clone(), None)?;
     let rep = report(&summary.run, summary.recording.as_deref().unwrap_or(Path::new("-")), 0.0);
-    write_outputs(&summary.run, &config.slam, &rep, out).with_context(|| format!("writing {}", out.display()))?;
+    write_outputs(&summary.run, &config.effective_slam(), &rep, out)
+        .with_context(|| format!("writing {}", out.display()))?;
     std::fs::write(out.join("estimates.csv"), estimates_csv(&summary.estimates))
         .with_context(|| format!("writing {}", out.display()))?;
     eprintln!(
@@ -392,7 +393,7 @@ fn replay(
     }
     let rep = report(&r.run, recording, wall);
     print_metrics(&rep);
-    write_outputs(&r.run, &config.slam, &rep, out).with_context(|| format!("writing {}", out.display()))?;
+    write_outputs(&r.run, &config.effective_slam(), &rep, out).with_context(|| format!("writing {}", out.display()))?;
     std::fs::write(out.join("estimates.csv"), estimates_csv(&r.estimates))
         .with_context(|| format!("writing {}", out.display()))?;
     std::fs::write(out.join("notices.log"), r.notices.join("\n") + "\n")

@@ -222,6 +222,14 @@ impl AutopilotConfig {
 }
 
 impl CompanionConfig {
+    /// The SLAM parameters as run: the sonar's mounting is configured once, in [mounting].
+    pub fn effective_slam(&self) -> SlamConfig {
+        let mut slam = self.slam.clone();
+        let p = &mut slam.projection;
+        (p.sonar_x_m, p.sonar_y_m, p.sonar_yaw_deg) = (self.mounting.x_m, self.mounting.y_m, self.mounting.yaw_deg);
+        slam
+    }
+
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let name = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: name.clone(), source })?;

@@ -67,10 +67,7 @@ pub struct Companion {
 
 impl Companion {
     pub fn new(mut config: CompanionConfig, clock: Box<dyn StageClock>) -> Self {
-        // The sonar's mounting is configured once, in [mounting].
-        let p = &mut config.slam.projection;
-        (p.sonar_x_m, p.sonar_y_m, p.sonar_yaw_deg) =
-            (config.mounting.x_m, config.mounting.y_m, config.mounting.yaw_deg);
+        config.slam = config.effective_slam();
         let map = config.map.as_ref().map(|m| m.georef);
         let start =
             config.map.as_ref().map_or(Point2::new(0.0, 0.0), |m| Point2::new(m.initial_north_m, m.initial_east_m));
