@@ -46,6 +46,9 @@ kind = "dvl_dropout"
 duration_s = 8
 "#;
 
+/// One HIL run at a time: two would share the two cores and each other's timing.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 struct Reaper(Child);
 
 impl Drop for Reaper {
@@ -68,6 +71,7 @@ fn hil_binary() -> Option<PathBuf> {
 #[test]
 fn companion_keeps_rate_latency_and_recovers_from_every_fault() {
     let Some(hil) = hil_binary() else { return };
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = std::env::temp_dir().join(format!("oislam-e2e-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("faults.toml"), FAULTS).unwrap();
@@ -125,5 +129,73 @@ fn companion_keeps_rate_latency_and_recovers_from_every_fault() {
     // The baseline's accuracy (no overhead factors yet) with a DVL dropout and lost DVL frames
     // in the run: the offline baseline drifts to about 2 m on this stretch.
     assert!(f("position_mae_m") <= 3.0, "MAE {} m", f("position_mae_m"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn the_blueos_way_udp_from_the_router_to_the_companion() {
+    let Some(hil) = hil_binary() else { return };
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = std::env::temp_dir().join(format!("oislam-e2e-udp-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let port = |_| UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let (companion_port, status_port) = (port(0), port(1));
+    let server = Command::new(hil)
+        .current_dir(&dir)
+        .args(["serve", "--speed", "4", "--duration", "60", "--mavlink-tcp", "127.0.0.1:0"])
+        .args(["--mavlink-udp-to", &format!("127.0.0.1:{companion_port}")])
+        .args(["--sonar-tcp", "127.0.0.1:0", "--sonar-status-to", &format!("127.0.0.1:{status_port}")])
+        .args(["--companion-config", "companion.toml", "--report", "report.json"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut server = Reaper(server);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !dir.join("companion.toml").exists() {
+        assert!(Instant::now() < deadline, "oislam-hil wrote no companion configuration");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    // The companion listens where the router sends, as on a BlueOS vehicle.
+    let config = std::fs::read_to_string(dir.join("companion.toml")).unwrap();
+    let config = config
+        .lines()
+        .map(|l| {
+            if l.starts_with("connection") {
+                format!("connection = \"udpin:127.0.0.1:{companion_port}\"")
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    std::fs::write(dir.join("companion.toml"), config).unwrap();
+    let companion = Command::new(env!("CARGO_BIN_EXE_oislam"))
+        .current_dir(&dir)
+        .args(["run", "--config", "companion.toml", "--out", "run-out"])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let companion = Reaper(companion);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(s) = server.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "the HIL run did not end");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert!(status.success());
+    drop(companion);
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    assert!(r["estimate_rate_hz"].as_f64().unwrap() >= 10.0, "{r}");
+    assert!(r["latency_after_ping_ms"]["p50"].as_f64().unwrap() <= 50.0, "{r}");
+    assert_eq!(r["mavlink_connections"], 0, "the run went over UDP");
+    for k in ["rejected_non_finite", "rejected_frames", "rejected_time_not_increasing", "rejected_sender"] {
+        assert_eq!(r["ekf"][k], 0, "EKF3 would reject: {k}");
+    }
+    assert!(r["position_mae_m"].as_f64().unwrap() <= 1.5, "{r}");
     std::fs::remove_dir_all(&dir).ok();
 }
