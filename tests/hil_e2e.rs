@@ -4,7 +4,7 @@
 //! EKF3's checks, and recover from every fault within 2 s of its end without a restart.
 
 use std::net::UdpSocket;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -68,20 +68,27 @@ fn hil_binary() -> Option<PathBuf> {
     }
 }
 
-#[test]
-fn companion_keeps_rate_latency_and_recovers_from_every_fault() {
-    let Some(hil) = hil_binary() else { return };
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = std::env::temp_dir().join(format!("oislam-e2e-{}", std::process::id()));
+/// Runs the real `oislam-hil serve` with `serve_args` (after the sonar ports and the files it
+/// writes) and the real `oislam run` on the configuration it writes, edited by `edit`; returns
+/// the HIL's report. Each run gets its own directory `name`.
+fn hil_run(
+    hil: &Path,
+    name: &str,
+    serve_args: &[String],
+    edit: impl FnOnce(String) -> String,
+    limit: Duration,
+) -> serde_json::Value {
+    let dir = std::env::temp_dir().join(format!("oislam-e2e-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("faults.toml"), FAULTS).unwrap();
     let status_port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let server = Command::new(hil)
         .current_dir(&dir)
-        .args(["serve", "--speed", "4", "--duration", "135", "--mavlink-tcp", "127.0.0.1:0"])
-        .args(["--sonar-tcp", "127.0.0.1:0", "--sonar-status-to", &format!("127.0.0.1:{status_port}")])
-        .args(["--faults", "faults.toml", "--companion-config", "companion.toml", "--report", "report.json"])
+        .args(["serve", "--sonar-tcp", "127.0.0.1:0", "--sonar-status-to", &format!("127.0.0.1:{status_port}")])
+        .args(["--companion-config", "companion.toml", "--report", "report.json"])
+        .args(serve_args)
         .stdout(Stdio::null())
+        .stderr(Stdio::null())
         .spawn()
         .unwrap();
     let mut server = Reaper(server);
@@ -91,6 +98,8 @@ fn companion_keeps_rate_latency_and_recovers_from_every_fault() {
         std::thread::sleep(Duration::from_millis(50));
     }
     std::thread::sleep(Duration::from_millis(100));
+    let config = edit(std::fs::read_to_string(dir.join("companion.toml")).unwrap());
+    std::fs::write(dir.join("companion.toml"), config).unwrap();
     let companion = Command::new(env!("CARGO_BIN_EXE_oislam"))
         .current_dir(&dir)
         .args(["run", "--config", "companion.toml", "--out", "run-out"])
@@ -98,7 +107,7 @@ fn companion_keeps_rate_latency_and_recovers_from_every_fault() {
         .spawn()
         .unwrap();
     let companion = Reaper(companion);
-    let deadline = Instant::now() + Duration::from_secs(150);
+    let deadline = Instant::now() + limit;
     let status = loop {
         if let Some(s) = server.0.try_wait().unwrap() {
             break s;
@@ -108,8 +117,21 @@ fn companion_keeps_rate_latency_and_recovers_from_every_fault() {
     };
     assert!(status.success());
     drop(companion);
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    let r = serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    r
+}
+
+fn args(a: &[&str]) -> Vec<String> {
+    a.iter().map(|s| s.to_string()).collect()
+}
+
+#[test]
+fn companion_keeps_rate_latency_and_recovers_from_every_fault() {
+    let Some(hil) = hil_binary() else { return };
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let serve = args(&["--speed", "4", "--duration", "135", "--mavlink-tcp", "127.0.0.1:0", "--faults", "faults.toml"]);
+    let r = hil_run(&hil, "faults", &serve, |c| c, Duration::from_secs(150));
     eprintln!("{}", serde_json::to_string_pretty(&r).unwrap());
     let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
     assert!(f("estimate_rate_hz") >= 10.0, "rate {}", f("estimate_rate_hz"));
@@ -129,67 +151,24 @@ fn companion_keeps_rate_latency_and_recovers_from_every_fault() {
     // The baseline's accuracy (no overhead factors yet) with a DVL dropout and lost DVL frames
     // in the run: the offline baseline drifts to about 2 m on this stretch.
     assert!(f("position_mae_m") <= 3.0, "MAE {} m", f("position_mae_m"));
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn the_blueos_way_udp_from_the_router_to_the_companion() {
     let Some(hil) = hil_binary() else { return };
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = std::env::temp_dir().join(format!("oislam-e2e-udp-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let port = |_| UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let (companion_port, status_port) = (port(0), port(1));
-    let server = Command::new(hil)
-        .current_dir(&dir)
-        .args(["serve", "--speed", "4", "--duration", "60", "--mavlink-tcp", "127.0.0.1:0"])
-        .args(["--mavlink-udp-to", &format!("127.0.0.1:{companion_port}")])
-        .args(["--sonar-tcp", "127.0.0.1:0", "--sonar-status-to", &format!("127.0.0.1:{status_port}")])
-        .args(["--companion-config", "companion.toml", "--report", "report.json"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut server = Reaper(server);
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !dir.join("companion.toml").exists() {
-        assert!(Instant::now() < deadline, "oislam-hil wrote no companion configuration");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_millis(100));
+    let companion_port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let to = format!("127.0.0.1:{companion_port}");
+    let serve = args(&["--speed", "4", "--duration", "60", "--mavlink-tcp", "127.0.0.1:0", "--mavlink-udp-to", &to]);
     // The companion listens where the router sends, as on a BlueOS vehicle.
-    let config = std::fs::read_to_string(dir.join("companion.toml")).unwrap();
-    let config = config
-        .lines()
-        .map(|l| {
-            if l.starts_with("connection") {
-                format!("connection = \"udpin:127.0.0.1:{companion_port}\"")
-            } else {
-                l.to_string()
-            }
-        })
-        .collect::<Vec<_>>()
-        .join("\n");
-    std::fs::write(dir.join("companion.toml"), config).unwrap();
-    let companion = Command::new(env!("CARGO_BIN_EXE_oislam"))
-        .current_dir(&dir)
-        .args(["run", "--config", "companion.toml", "--out", "run-out"])
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let companion = Reaper(companion);
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let status = loop {
-        if let Some(s) = server.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "the HIL run did not end");
-        std::thread::sleep(Duration::from_millis(200));
+    let udpin = |config: String| {
+        config
+            .lines()
+            .map(|l| if l.starts_with("connection") { format!("connection = \"udpin:{to}\"") } else { l.to_string() })
+            .collect::<Vec<_>>()
+            .join("\n")
     };
-    assert!(status.success());
-    drop(companion);
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    let r = hil_run(&hil, "udp", &serve, udpin, Duration::from_secs(60));
     assert!(r["estimate_rate_hz"].as_f64().unwrap() >= 10.0, "{r}");
     assert!(r["latency_after_ping_ms"]["p50"].as_f64().unwrap() <= 50.0, "{r}");
     assert_eq!(r["mavlink_connections"], 0, "the run went over UDP");
@@ -197,5 +176,4 @@ fn the_blueos_way_udp_from_the_router_to_the_companion() {
         assert_eq!(r["ekf"][k], 0, "EKF3 would reject: {k}");
     }
     assert!(r["position_mae_m"].as_f64().unwrap() <= 1.5, "{r}");
-    std::fs::remove_dir_all(&dir).ok();
 }

@@ -115,12 +115,14 @@ fn tcpin_autopilot_and_a_sonar_found_by_its_broadcast() {
     let dir = std::env::temp_dir().join(format!("oislam-links-{}", std::process::id()));
     config.recorder.directory = dir.display().to_string();
     let ((fires, got), summary) = with_companion(config, || {
-        // The sonar announces itself (as 192.168.2.42; from loopback the client uses 127.0.0.1).
+        // The sonar announces itself and its address.
         let status = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut announce = status_message(0);
+        announce.ip_addr = [127, 0, 0, 1];
         let deadline = Instant::now() + Duration::from_secs(10);
         sonar.set_nonblocking(true).unwrap();
         let mut client = loop {
-            status.send_to(&status_message(0).encode(), ("127.0.0.1", status_port)).unwrap();
+            status.send_to(&announce.encode(), ("127.0.0.1", status_port)).unwrap();
             if let Ok((s, _)) = sonar.accept() {
                 break s;
             }

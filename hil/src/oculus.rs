@@ -156,6 +156,13 @@ impl SonarDevice {
         if sim_t >= self.next_status {
             self.next_status = sim_t + 1.0;
             let mut status = status_message(faults.status_bits);
+            // Announce where the data port really is (an emulator on loopback is not on the
+            // device's 192.168.2.42).
+            if let Ok(std::net::SocketAddr::V4(a)) = endpoints.data.local_addr()
+                && !a.ip().is_unspecified()
+            {
+                status.ip_addr = a.ip().octets();
+            }
             status.connected_ip_addr = match self.client.as_ref().map(|c| c.1.ip()) {
                 Some(std::net::IpAddr::V4(ip)) => ip.octets(),
                 _ => [0; 4],

@@ -31,7 +31,6 @@ pub struct Step {
     /// MAVLink 2 frames for the autopilot link, concatenated.
     pub to_autopilot: Vec<u8>,
     pub estimate: Option<PositionEstimate>,
-    pub keyframes: Vec<usize>,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -116,8 +115,8 @@ impl Companion {
         if stream == Stream::OculusStatus {
             self.take_sonar_status(bytes);
         }
-        let mut step = Step { keyframes: fed.keyframes, ..Step::default() };
-        if !step.keyframes.is_empty() {
+        let mut step = Step::default();
+        if !fed.keyframes.is_empty() {
             self.keyframe_covariance = self.feeder.slam.latest_covariance();
         }
         // A ping (and a keyframe it made) is news: send it now rather than at the next tick.

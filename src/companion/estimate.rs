@@ -51,10 +51,6 @@ impl EstimateStream {
         Self { config, last: None, held_since: None, reset_counter: 0, stats: EstimateStats::default() }
     }
 
-    pub fn reset_counter(&self) -> u8 {
-        self.reset_counter
-    }
-
     /// The estimate to send for `c`, or `None` when it is held back.
     pub fn next(&mut self, c: Candidate) -> Option<PositionEstimate> {
         let finite = [c.pose.x, c.pose.y, c.pose.yaw, c.depth, c.roll, c.pitch].iter().all(|v| v.is_finite())

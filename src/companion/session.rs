@@ -84,7 +84,6 @@ pub struct RequestedStream {
     count: u64,
     /// The rate measured over the last check window.
     pub measured_hz: f64,
-    pub requests: u32,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -92,7 +91,6 @@ pub struct TimesyncEstimate {
     /// Autopilot clock minus companion clock, nanoseconds.
     pub offset_ns: i64,
     pub round_trip_ns: i64,
-    pub exchanges: u64,
 }
 
 pub struct AutopilotSession {
@@ -148,7 +146,6 @@ impl AutopilotSession {
             window_start: 0.0,
             count: 0,
             measured_hz: 0.0,
-            requests: 0,
         };
         let streams = vec![
             stream(30, "ATTITUDE", config.attitude_rate_hz),
@@ -269,11 +266,8 @@ impl AutopilotSession {
                 } else if Some(ts.ts1) == self.pending_timesync {
                     self.pending_timesync = None;
                     let now = ns(t);
-                    self.timesync = TimesyncEstimate {
-                        offset_ns: ts.tc1 - (ts.ts1 + now) / 2,
-                        round_trip_ns: now - ts.ts1,
-                        exchanges: self.timesync.exchanges + 1,
-                    };
+                    self.timesync =
+                        TimesyncEstimate { offset_ns: ts.tc1 - (ts.ts1 + now) / 2, round_trip_ns: now - ts.ts1 };
                     self.say(Notice::log(format!(
                         "timesync: autopilot clock {:+.3} s from ours, round trip {:.1} ms",
                         self.timesync.offset_ns as f64 * 1e-9,
@@ -317,7 +311,6 @@ impl AutopilotSession {
         }
         for s in &mut self.streams {
             s.requested_at = None;
-            s.requests = 0;
         }
         self.next_rate_check = t + RATE_CHECK_S;
         self.next_timesync = t;
@@ -378,7 +371,6 @@ impl AutopilotSession {
                 s.requested_at = Some(t);
                 s.window_start = t;
                 s.count = 0;
-                s.requests += 1;
             }
         }
         if t >= self.next_timesync {

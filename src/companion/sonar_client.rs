@@ -128,8 +128,6 @@ async fn listen_status(port: u16, clock: Clock, to_core: mpsc::Sender<Input>, fo
         match StatusMessage::decode(bytes) {
             Ok(s) => {
                 let ip = Ipv4Addr::from(s.ip_addr);
-                // A sonar on this host (the emulator) announces an address it is not on.
-                let ip = if from.ip().is_loopback() { Ipv4Addr::LOCALHOST } else { ip };
                 found.send_if_modified(|old| {
                     let changed = *old != Some(ip);
                     *old = Some(ip);

@@ -94,43 +94,47 @@ impl DeadReckoning {
 
     /// One DVL report: body displacement (forward, starboard) over `dt` seconds ending at `t`.
     pub fn add_dvl(&mut self, t: f64, dt: f64, delta: [f64; 2]) {
-        if !(t.is_finite() && dt.is_finite() && dt > 0.0 && delta.iter().all(|v| v.is_finite())) {
-            self.stats.rejected_non_finite += 1;
-            return;
-        }
-        if self.last_dvl_t.is_some_and(|last| t <= last) {
-            self.stats.rejected_out_of_order += 1;
+        if !self.admit(t, dt, delta) {
             return;
         }
         let Some((yaw, rate)) = self.heading_at(t - dt / 2.0) else { return };
-        self.stats.dvl_samples += 1;
-        if dt > self.config.max_interval_s {
-            self.stats.gaps += 1;
-            self.stats.longest_gap_s = self.stats.longest_gap_s.max(dt);
-        }
         // The DVL head moves with the vehicle plus the lever arm's rotation: remove the latter.
         let body = Point2::new(delta[0] + rate * self.config.dvl_y_m * dt, delta[1] - rate * self.config.dvl_x_m * dt);
-        let step = body.rotate(yaw);
         let end_yaw = self.heading_at(t).map_or(yaw, |h| h.0);
-        self.pose = Pose2::new(self.pose.x + step.x, self.pose.y + step.y, end_yaw);
-        self.last_dvl_t = Some(t);
-        self.history.push((t, self.pose));
+        self.advance(t, dt, body.rotate(yaw), end_yaw);
     }
 
     /// One velocity report already in NED (VISION_SPEED_ESTIMATE), held over the `dt` seconds
     /// ending at `t`.
     pub fn add_velocity_ned(&mut self, t: f64, dt: f64, velocity: [f64; 2]) {
-        if !(t.is_finite() && dt.is_finite() && dt > 0.0 && velocity.iter().all(|v| v.is_finite())) {
-            self.stats.rejected_non_finite += 1;
-            return;
-        }
-        if self.last_dvl_t.is_some_and(|last| t <= last) {
-            self.stats.rejected_out_of_order += 1;
+        if !self.admit(t, dt, velocity) {
             return;
         }
         let Some((yaw, _)) = self.heading_at(t) else { return };
+        self.advance(t, dt, Point2::new(velocity[0] * dt, velocity[1] * dt), yaw);
+    }
+
+    /// Whether a report is usable: finite, a positive interval, after the last one.
+    fn admit(&mut self, t: f64, dt: f64, values: [f64; 2]) -> bool {
+        if !(t.is_finite() && dt.is_finite() && dt > 0.0 && values.iter().all(|v| v.is_finite())) {
+            self.stats.rejected_non_finite += 1;
+            return false;
+        }
+        if self.last_dvl_t.is_some_and(|last| t <= last) {
+            self.stats.rejected_out_of_order += 1;
+            return false;
+        }
+        true
+    }
+
+    /// Moves the pose by `step` (NED) over the report ending at `t`.
+    fn advance(&mut self, t: f64, dt: f64, step: Point2, end_yaw: f64) {
         self.stats.dvl_samples += 1;
-        self.pose = Pose2::new(self.pose.x + velocity[0] * dt, self.pose.y + velocity[1] * dt, yaw);
+        if dt > self.config.max_interval_s {
+            self.stats.gaps += 1;
+            self.stats.longest_gap_s = self.stats.longest_gap_s.max(dt);
+        }
+        self.pose = Pose2::new(self.pose.x + step.x, self.pose.y + step.y, end_yaw);
         self.last_dvl_t = Some(t);
         self.history.push((t, self.pose));
     }
