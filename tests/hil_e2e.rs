@@ -176,4 +176,10 @@ fn the_blueos_way_udp_from_the_router_to_the_companion() {
         assert_eq!(r["ekf"][k], 0, "EKF3 would reject: {k}");
     }
     assert!(r["position_mae_m"].as_f64().unwrap() <= 1.5, "{r}");
+    // DESIGN.md's fly-through targets, in the paper's metric (relative to the first estimate),
+    // on this first minute of the mission.
+    let rel = &r["relative_to_first"];
+    eprintln!("relative to the first estimate: {rel}");
+    assert!(rel["position_mae_m"].as_f64().unwrap() <= 0.5, "{rel}");
+    assert!(rel["yaw_mae_deg"].as_f64().unwrap() <= 1.5, "{rel}");
 }

@@ -7,7 +7,7 @@
 
 use oislam::autopilot::intake::MavlinkFramer;
 use oislam::autopilot::{MavlinkEncoder, TelemetrySample};
-use oislam::geometry::Point2;
+use oislam::geometry::{Point2, wrap_angle};
 use oislam::overhead::Georeference;
 use oislam::sim::vehicle::VehicleState;
 use serde::Serialize;
@@ -46,6 +46,7 @@ pub struct ReceivedEstimate {
     pub yaw: f64,
     pub true_north: f64,
     pub true_east: f64,
+    pub true_yaw: f64,
     pub reset_counter: u8,
     /// Horizontal position sigma the companion stated, sqrt(var north + var east); NaN if none.
     pub position_sigma_m: f64,
@@ -205,14 +206,16 @@ impl AutopilotEmulator {
         }
     }
 
-    fn truth_ned(&self, s: &VehicleState) -> (f64, f64) {
+    /// The true pose in NED from the EKF origin (north, east, yaw).
+    fn truth_ned(&self, s: &VehicleState) -> (f64, f64, f64) {
         let ned = self.world_georef.local_to_ned(s.pose.translation());
+        let yaw = wrap_angle(s.pose.yaw + self.world_georef.x_axis_heading_deg.to_radians());
         match self.origin {
             Some(o) => {
                 let off = o.geodetic_to_ned(self.world_georef.latitude_deg, self.world_georef.longitude_deg);
-                (ned.x + off.x, ned.y + off.y)
+                (ned.x + off.x, ned.y + off.y, yaw)
             }
-            None => (ned.x, ned.y),
+            None => (ned.x, ned.y, yaw),
         }
     }
 
@@ -398,7 +401,7 @@ impl AutopilotEmulator {
             self.checks.before_origin += 1;
         }
         self.last_estimate = Some((usec, reset_counter, wall_s));
-        let (tn, te) = self.truth_ned(truth);
+        let (tn, te, tyaw) = self.truth_ned(truth);
         // As EKF3 does (CorrectExtNavForSensorOffset): the estimate is of the point at
         // VISO_POS_X/Y; the vehicle is that lever arm back.
         let arm =
@@ -411,6 +414,7 @@ impl AutopilotEmulator {
             yaw: xyzyaw[3] as f64,
             true_north: tn,
             true_east: te,
+            true_yaw: tyaw,
             reset_counter,
             position_sigma_m,
         });

@@ -179,10 +179,11 @@ fn run(cli: Cli) -> Result<()> {
             let r = serve(world, &trajectory, config, options, sockets, &AtomicBool::new(false))?;
             std::fs::write(&report, serde_json::to_string_pretty(&r)?)
                 .with_context(|| format!("writing {}", report.display()))?;
-            let mut csv = String::from("wall_s,sim_s,north,east,yaw,true_north,true_east,sigma_m,reset_counter\n");
+            let mut csv =
+                String::from("wall_s,sim_s,north,east,yaw,true_north,true_east,true_yaw,sigma_m,reset_counter\n");
             for e in &r.estimates {
                 csv.push_str(&format!(
-                    "{:.4},{:.3},{:.3},{:.3},{:.4},{:.3},{:.3},{:.3},{}\n",
+                    "{:.4},{:.3},{:.3},{:.3},{:.4},{:.3},{:.3},{:.4},{:.3},{}\n",
                     e.wall_s,
                     e.sim_s,
                     e.north,
@@ -190,6 +191,7 @@ fn run(cli: Cli) -> Result<()> {
                     e.yaw,
                     e.true_north,
                     e.true_east,
+                    e.true_yaw,
                     e.position_sigma_m,
                     e.reset_counter
                 ));
@@ -304,6 +306,12 @@ fn print_report(r: &ServeReport) {
         r.ekf.rejected_sender,
         r.ekf.rejected_frames
     );
+    if let Some(m) = &r.relative_to_first {
+        println!(
+            "relative to the first estimate (the paper's metric): position MAE {:.2} m, RMSE {:.2} m; yaw MAE {:.2} deg, RMSE {:.2} deg",
+            m.position_mae_m, m.position_rmse_m, m.yaw_mae_deg, m.yaw_rmse_deg
+        );
+    }
     for f in &r.faults {
         println!(
             "fault {:?} at {:.0} s for {:.0} s: recovered after {}",

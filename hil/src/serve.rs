@@ -7,6 +7,8 @@
 use crate::ardusub::{AutopilotEmulator, EkfChecks, ReceivedEstimate};
 use crate::faults::{Fault, FaultKind, FaultScenario};
 use crate::oculus::{Endpoints, SonarDevice, SonarFaults};
+use oislam::eval::metrics::{self, Metrics};
+use oislam::geometry::Pose2;
 use oislam::sim::mission::{MissionConfig, SIM_EPOCH_UNIX_NS};
 use oislam::sim::sensors::Sensors;
 use oislam::sim::vehicle::{Vehicle, VehicleLimits};
@@ -77,6 +79,9 @@ pub struct ServeReport {
     pub position_mae_m: f64,
     pub position_rmse_m: f64,
     pub position_max_m: f64,
+    /// The paper's metrics (DESIGN.md's targets): estimates and truth each relative to their
+    /// first pose, so that the start's heading offset is not counted; comparable with `oislam eval`.
+    pub relative_to_first: Option<Metrics>,
     /// Share of estimates whose error is within three of their stated sigmas (a consistent
     /// covariance keeps this near 1; EKF3 weighs the estimates by it).
     pub within_3_sigma: f64,
@@ -333,6 +338,11 @@ pub fn serve(
         _ => 0.0,
     };
     let (mae, rmse, max) = error_stats(received);
+    let (mut estimated, mut truth) = (metrics::Trajectory::default(), metrics::Trajectory::default());
+    for r in received {
+        estimated.push(r.sim_s, Pose2::new(r.north, r.east, r.yaw));
+        truth.push(r.sim_s, Pose2::new(r.true_north, r.true_east, r.true_yaw));
+    }
     let within = received
         .iter()
         .filter(|r| (r.north - r.true_north).hypot(r.east - r.true_east) <= 3.0 * r.position_sigma_m)
@@ -349,6 +359,7 @@ pub fn serve(
         position_mae_m: mae,
         position_rmse_m: rmse,
         position_max_m: max,
+        relative_to_first: metrics::evaluate(&estimated, &truth).ok(),
         within_3_sigma: within,
         pings_sent: pings,
         fires_received: fires,
