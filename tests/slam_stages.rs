@@ -178,6 +178,19 @@ fn bad_input_gives_warnings_and_a_sensible_result() {
     let m = oislam::eval::metrics::evaluate(&r.keyframe_trajectory(), &r.truth).unwrap();
     assert!(m.final_position_error_m < 48.0, "{m:?}");
 
+    // The DVL losing bottom lock for 8 s: no reports, none covering the silence. Dead
+    // reckoning holds the velocity across it; the run ends about where the undisturbed one does.
+    let whole = run(&arrivals, "whole");
+    let lost = edit_mavlink(&arrivals, |t, s| match s {
+        TelemetrySample::Dvl(_) if (t0 + 30.0..t0 + 38.0).contains(&t) => None,
+        other => Some(other),
+    });
+    let r = run(&lost, "dropout");
+    assert!(r.warnings.iter().any(|w| w.contains("held the velocity across 1 dropouts")), "{:?}", r.warnings);
+    let end = |r: &OfflineRun| *r.dead_reckoning.poses.last().unwrap();
+    let moved_apart = end(&r).translation().distance(end(&whole).translation());
+    assert!(moved_apart < 0.5, "{moved_apart} m apart ({:?})", r.slam.dead_reckoning.stats);
+
     // NaN in attitude messages.
     let mut k = 0;
     let nan = edit_mavlink(&arrivals, |_, s| match s {

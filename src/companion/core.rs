@@ -249,18 +249,23 @@ impl Companion {
         }
         let slam = &self.feeder.slam;
         let dr = slam.dead_reckoning.pose_at(t)?;
-        let (pose, base_cov, since) = match slam.estimate_at(t) {
+        let bridged = slam.dead_reckoning.bridged_s_at(t);
+        let (pose, base_cov, since, held) = match slam.estimate_at(t) {
             Some(p) => {
                 let kf = slam.keyframes.last()?;
                 let cov = self.keyframe_covariance.unwrap_or_else(|| prior_covariance(&self.config));
-                (p, cov, kf.dead_reckoning.between(&dr).translation().norm())
+                (p, cov, kf.dead_reckoning.between(&dr).translation().norm(), bridged - kf.bridged_s)
             }
-            None => (dr, prior_covariance(&self.config), dr.translation().norm()),
+            None => (dr, prior_covariance(&self.config), dr.translation().norm(), bridged),
         };
-        // Dead reckoning since the last keyframe widens the keyframe's marginal.
-        let s = self.config.slam.noise.odometry_sigmas;
+        // Dead reckoning since the last keyframe widens the keyframe's marginal, and more so
+        // over a DVL dropout.
+        let noise = &self.config.slam.noise;
+        let s = noise.odometry_sigmas;
         let per_keyframe = since / self.config.slam.keyframe.translation_m.max(0.1);
-        let growth = Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2])) * per_keyframe;
+        let h = noise.dropout_sigma_m(held).powi(2);
+        let growth = Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2])) * per_keyframe
+            + Mat3::from_diagonal(&Tangent::new(h, h, 0.0));
         // EKF3 takes the position of the point VISO_POS_X/Y names (the DVL, which shares the
         // parameters with the body odometry) and removes the lever arm itself.
         let arm = &self.config.slam.dead_reckoning;

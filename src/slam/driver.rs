@@ -144,11 +144,26 @@ pub struct NoiseConfig {
     /// compass's own sigma: its error is slow (magnetic disturbances), so successive keyframes
     /// do not bring independent information.
     pub heading_sigma_deg: f64,
+    /// Velocity uncertainty while dead reckoning holds the velocity across a DVL dropout, m/s:
+    /// widens the odometry (and the scan-match gate) by this times the seconds bridged.
+    pub dropout_velocity_sigma_mps: f64,
+}
+
+impl NoiseConfig {
+    /// Position sigma added by `bridged_s` seconds on a held velocity.
+    pub fn dropout_sigma_m(&self, bridged_s: f64) -> f64 {
+        self.dropout_velocity_sigma_mps * bridged_s.max(0.0)
+    }
 }
 
 impl Default for NoiseConfig {
     fn default() -> Self {
-        Self { prior_sigmas: [0.1, 0.1, 0.01], odometry_sigmas: [0.2, 0.2, 0.02], heading_sigma_deg: 3.0 }
+        Self {
+            prior_sigmas: [0.1, 0.1, 0.01],
+            odometry_sigmas: [0.2, 0.2, 0.02],
+            heading_sigma_deg: 3.0,
+            dropout_velocity_sigma_mps: 0.1,
+        }
     }
 }
 
@@ -171,6 +186,8 @@ impl StageClock for NoClock {
 pub struct Keyframe {
     pub time: f64,
     pub dead_reckoning: Pose2,
+    /// Dead reckoning's bridged dropout seconds so far (`DeadReckoning::bridged_s_at`).
+    pub bridged_s: f64,
     /// Detections in the vehicle frame.
     pub points: Vec<Point2>,
 }
@@ -298,7 +315,8 @@ impl Slam {
             .collect();
         let points = self.timed("projection", |s| s.projector.filter(&gathered));
         let k = self.keyframes.len();
-        self.keyframes.push(Keyframe { time: t, dead_reckoning: dr, points });
+        let bridged_s = self.dead_reckoning.bridged_s_at(t);
+        self.keyframes.push(Keyframe { time: t, dead_reckoning: dr, bridged_s, points });
         self.stats.keyframes += 1;
         self.add_keyframe_factors(k, dr);
         self.timed("optimize", |s| s.optimize());
@@ -322,10 +340,13 @@ impl Slam {
             let guess = self.values.at(k - 1).compose(&odom);
             self.values.insert(k, guess);
             // Dead reckoning always links consecutive keyframes: it is what constrains the
-            // directions a scan match cannot see (along a wall).
-            self.graph.add_between(k - 1, k, odom, noise(&n.odometry_sigmas), RobustKernel::None);
+            // directions a scan match cannot see (along a wall). A dropout between them widens it.
+            let held = n.dropout_sigma_m(self.keyframes[k].bridged_s - self.keyframes[k - 1].bridged_s);
+            let s = n.odometry_sigmas;
+            let sigmas = [s[0].hypot(held), s[1].hypot(held), s[2]];
+            self.graph.add_between(k - 1, k, odom, noise(&sigmas), RobustKernel::None);
             self.links.push(Link::Odometry { from: k - 1, to: k });
-            match self.timed("ssm", |s| s.sequential_scan_match(k, odom)) {
+            match self.timed("ssm", |s| s.sequential_scan_match(k, odom, held)) {
                 Ok(r) => {
                     self.stats.ssm_accepted += 1;
                     let floor = self.config.ssm.sigmas;
@@ -400,7 +421,8 @@ impl Slam {
         Ok((r, spread))
     }
 
-    fn sequential_scan_match(&self, k: usize, odom: Pose2) -> Result<IcpResult, &'static str> {
+    /// `held_sigma_m`: how far dead reckoning may be off from a dropout; the gate widens by 3 of it.
+    fn sequential_scan_match(&self, k: usize, odom: Pose2, held_sigma_m: f64) -> Result<IcpResult, &'static str> {
         let c = &self.config.ssm;
         if !c.enable {
             return Err("disabled");
@@ -411,8 +433,8 @@ impl Slam {
         if source.len() < c.min_points || target.len() < c.min_points {
             return Err("too few points");
         }
-        self.register(source, target, odom, &c.search, (c.max_translation_m, c.max_rotation_deg, c.min_overlap), 0)
-            .map(|(r, _)| r)
+        let gates = (c.max_translation_m + 3.0 * held_sigma_m, c.max_rotation_deg, c.min_overlap);
+        self.register(source, target, odom, &c.search, gates, 0).map(|(r, _)| r)
     }
 
     fn fan_centre(&self, k: usize) -> Point2 {

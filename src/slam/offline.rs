@@ -293,13 +293,17 @@ impl Feeder {
                 self.dvl_repeats, self.dvl_late, self.dvl_bridged
             ));
         }
+        let dr = self.slam.dead_reckoning.stats;
         if self.longest_dvl_gap > 5.0 {
             warnings.push(format!(
-                "the DVL was silent for up to {:.1} s; dead reckoning bridged the gap",
-                self.longest_dvl_gap
+                "the DVL was silent for up to {:.1} s; dead reckoning held the velocity across {} dropouts ({:.1} s in all) and left {} longer than {:.0} s unbridged",
+                self.longest_dvl_gap,
+                dr.dropouts_bridged,
+                dr.bridged_s,
+                dr.dropouts_unbridged,
+                self.slam.dead_reckoning.config().bridge_limit_s
             ));
         }
-        let dr = self.slam.dead_reckoning.stats;
         if dr.rejected_non_finite + dr.rejected_out_of_order > 0 {
             warnings.push(format!(
                 "dead reckoning dropped {} non-finite and {} out-of-order samples",
