@@ -148,8 +148,11 @@ fn companion_keeps_rate_latency_and_recovers_from_every_fault() {
         let after = fault["recovered_after_s"].as_f64();
         assert!(after.is_some_and(|s| s <= 2.0), "fault {} recovered after {after:?} s", fault["fault"]);
     }
-    // The baseline's accuracy (no overhead factors yet) with a DVL dropout and lost DVL frames
-    // in the run: the offline baseline drifts to about 2 m on this stretch.
+    // The baseline (no overhead factors) with a DVL dropout, a link outage and lost DVL frames
+    // in the run. At 4x a dropout bridged by elapsed time is bridged at a quarter of the
+    // distance (DVL intervals are mission time, arrivals wall time), so the accuracy over those
+    // faults is judged at 1x (docs/results.md); here the bound only catches a runtime that loses
+    // its way.
     assert!(f("position_mae_m") <= 3.0, "MAE {} m", f("position_mae_m"));
 }
 
