@@ -153,9 +153,9 @@ impl DeadReckoning {
     }
 
     /// NED displacement from `from` to `to` at body velocity `v`, turned with the heading in
-    /// steps of at most 0.2 s.
+    /// steps of 0.2 s (at most 1000 of them, whatever `bridge_limit_s` is configured to).
     fn drift(&self, from: f64, to: f64, v: Point2) -> Point2 {
-        let n = ((to - from) / 0.2).ceil().max(1.0);
+        let n = ((to - from) / 0.2).ceil().clamp(1.0, 1000.0);
         let h = (to - from) / n;
         (0..n as usize).fold(Point2::default(), |acc, i| {
             let yaw = self.heading_at(from + (i as f64 + 0.5) * h).map_or(self.pose.yaw, |x| x.0);
@@ -329,5 +329,28 @@ mod tests {
         report(&mut dr, 60.0);
         assert_eq!(dr.stats.dropouts_unbridged, 1);
         assert!(dr.pose().translation().distance(before.translation()) < 0.11);
+    }
+
+    proptest::proptest! {
+        /// Whatever arrives (gaps of any length, bad intervals, NaN, time going back), the pose
+        /// stays finite and every query answers.
+        #[test]
+        fn any_report_sequence_keeps_the_pose_finite(
+            reports in proptest::collection::vec(
+                (0.0..100.0f64, -1.0..2.0f64, -5.0..5.0f64, -5.0..5.0f64, proptest::bool::weighted(0.05)), 1..60),
+            limit in 0.0..1e6f64,
+        ) {
+            let config = DeadReckoningConfig { bridge_limit_s: limit, ..Default::default() };
+            let mut dr = DeadReckoning::new(config);
+            let mut t = 0.0;
+            for (i, (gap, dt, fwd, stbd, nan)) in reports.into_iter().enumerate() {
+                t += gap;
+                dr.add_attitude(t, 0.1 * i as f64, if nan { f64::NAN } else { 0.01 });
+                dr.add_dvl(t, dt, [if nan { f64::NAN } else { fwd }, stbd]);
+                let p = dr.pose_at(t + gap).unwrap_or(Pose2::IDENTITY);
+                proptest::prop_assert!(p.x.is_finite() && p.y.is_finite() && p.yaw.is_finite(), "{p:?}");
+                proptest::prop_assert!(dr.bridged_s_at(t + gap).is_finite());
+            }
+        }
     }
 }
