@@ -117,8 +117,9 @@ impl DeadReckoning {
         let Some((yaw, rate)) = self.heading_at(t - dt / 2.0) else { return };
         // The DVL head moves with the vehicle plus the lever arm's rotation: remove the latter.
         let body = Point2::new(delta[0] + rate * self.config.dvl_y_m * dt, delta[1] - rate * self.config.dvl_x_m * dt);
-        self.bridge_dropout(t - dt, body.scale(1.0 / dt));
-        self.hold_velocity(dt, body.scale(1.0 / dt));
+        let velocity = body.scale(1.0 / dt);
+        self.bridge_dropout(t - dt, velocity);
+        self.hold_velocity(dt, velocity);
         let end_yaw = self.heading_at(t).map_or(yaw, |h| h.0);
         self.advance(t, dt, body.rotate(yaw), end_yaw);
     }

@@ -51,8 +51,8 @@ impl OfflineRun {
     }
 }
 
-/// At most this many lost DVL reports in a row are bridged (2 s at 5 Hz); a longer loss is left
-/// as a gap rather than guessed.
+/// At most this many lost DVL reports in a row are bridged by count (2 s at 5 Hz); a longer loss
+/// is a dropout, which dead reckoning bridges by elapsed time at the held velocity.
 const MAX_BRIDGED_REPORTS: u8 = 10;
 
 /// What a frame's sequence number says about the link from its sender.
@@ -135,13 +135,11 @@ pub struct Feeder {
     pings: u64,
     backwards: u64,
     bad_pings: u64,
-    last_dvl: Option<f64>,
     sequences: SequenceWatch,
     dvl_repeats: u64,
     dvl_late: u64,
     dvl_bridged: u64,
     last_speed_estimate: Option<f64>,
-    longest_dvl_gap: f64,
 }
 
 impl Feeder {
@@ -158,13 +156,11 @@ impl Feeder {
             pings: 0,
             backwards: 0,
             bad_pings: 0,
-            last_dvl: None,
             sequences: SequenceWatch::default(),
             dvl_repeats: 0,
             dvl_late: 0,
             dvl_bridged: 0,
             last_speed_estimate: None,
-            longest_dvl_gap: 0.0,
         }
     }
 
@@ -192,10 +188,6 @@ impl Feeder {
                             self.slam.add_attitude(t, a.yaw, a.yaw_rate)
                         }
                         Some(TelemetrySample::Dvl(d)) => {
-                            if let Some(l) = self.last_dvl {
-                                self.longest_dvl_gap = self.longest_dvl_gap.max(arrival - l);
-                            }
-                            self.last_dvl = Some(arrival);
                             // Reports lost on the link took their displacement with them: the
                             // vehicle is taken to have kept this report's velocity over them.
                             let n = match link {
@@ -259,7 +251,6 @@ impl Feeder {
     fn speed_estimate(&mut self, arrival: f64, ned: [f64; 2]) {
         let last = self.last_speed_estimate.replace(arrival);
         let Some(dt) = last.map(|l| arrival - l).filter(|&dt| dt > 0.0 && dt <= 1.0) else { return };
-        self.last_dvl = Some(arrival);
         self.slam.dead_reckoning.add_velocity_ned(arrival, dt, ned);
         if let Some(p) = self.slam.dead_reckoning.pose_at(arrival)
             && self.dead_reckoning.stamps.last().is_none_or(|&t| arrival > t)
@@ -294,10 +285,10 @@ impl Feeder {
             ));
         }
         let dr = self.slam.dead_reckoning.stats;
-        if self.longest_dvl_gap > 5.0 {
+        if dr.longest_gap_s > 5.0 {
             warnings.push(format!(
                 "the DVL was silent for up to {:.1} s; dead reckoning held the velocity across {} dropouts ({:.1} s in all) and left {} longer than {:.0} s unbridged",
-                self.longest_dvl_gap,
+                dr.longest_gap_s,
                 dr.dropouts_bridged,
                 dr.bridged_s,
                 dr.dropouts_unbridged,
