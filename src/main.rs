@@ -6,17 +6,19 @@ use indicatif::{ProgressBar, ProgressStyle};
 use oislam::companion::config::CompanionConfig;
 use oislam::eval::metrics::{Trajectory, evaluate};
 use oislam::eval::pictures::{Track, overlay_picture, ping_fan_picture, ping_polar_picture, save_png, world_picture};
+use oislam::overhead::{MapConfig, OverheadMap};
 use oislam::record::import::{import_oculus_dump, import_tlog};
 use oislam::record::{RecordReader, RecordWriter, Stream};
 use oislam::sim::export::write_simulation;
 use oislam::sim::overhead::CameraModel;
 use oislam::sim::{BUILTIN_WORLDS, MissionConfig, resolve_trajectory, resolve_world};
 use oislam::slam::driver::{Link, SlamConfig, StageClock};
-use oislam::slam::offline::{OfflineRun, run_recording};
+use oislam::slam::offline::{MapAiding, OfflineRun, run_recording};
 use oislam::slam::report::{SlamReport, report, write_outputs};
 use oislam::sonar::protocol::Message;
 use oislam::sonar::{Framer, PolarImage};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 #[derive(Parser)]
 #[command(name = "oislam", version, about = "Overhead-image-aided sonar SLAM for a BlueROV2")]
@@ -74,7 +76,11 @@ enum Command {
     /// Run sonar SLAM over a recording and write trajectories, map, graph and report.
     Slam {
         recording: PathBuf,
-        /// The baseline without overhead-image factors.
+        /// The map file (georeference, class mask, initial fix): overhead-image factors on, the
+        /// graph in the map frame.
+        #[arg(long)]
+        map: Option<PathBuf>,
+        /// The baseline without overhead-image factors (anchored at the map's fix if one is given).
         #[arg(long)]
         no_oi: bool,
         /// SLAM configuration (TOML, sections of `SlamConfig`); defaults otherwise.
@@ -193,14 +199,14 @@ fn run(cli: Cli) -> Result<()> {
         Command::World { command } => world_command(command),
         Command::Ping { recording, index, out, width } => render_ping(&recording, index, &out, width),
         Command::Record { recording } => record_info(&recording),
-        Command::Slam { recording, no_oi, config, out } => {
-            if !no_oi {
-                bail!(
-                    "overhead-image factors need the trained network, which is not part of this build yet; run the baseline with --no-oi"
-                );
-            }
+        Command::Slam { recording, map, no_oi, config, out } => {
             let config = load_slam_config(config.as_deref())?;
-            let run = run_slam(&recording, config.clone())?;
+            let aiding = match &map {
+                Some(m) => Some(map_aiding(&load_map(m)?, !no_oi)),
+                None if no_oi => None,
+                None => bail!("overhead-image factors need a map: give --map MAP.toml, or --no-oi for the baseline"),
+            };
+            let run = run_slam(&recording, config.clone(), aiding)?;
             print_metrics(&run.1);
             write_outputs(&run.0, &config, &run.1, &out).with_context(|| format!("writing {}", out.display()))?;
             println!(
@@ -248,7 +254,7 @@ fn demo(out: &Path) -> Result<()> {
     simulate(world_name, trajectory, 0, None, 0.1, out)?;
     let config = SlamConfig::default();
     let recording = out.join("mission.oisrec");
-    let (run, rep) = run_slam(&recording, config.clone())?;
+    let (run, rep) = run_slam(&recording, config.clone(), None)?;
     print_metrics(&rep);
     let slam_out = out.join("slam");
     write_outputs(&run, &config, &rep, &slam_out).with_context(|| format!("writing {}", slam_out.display()))?;
@@ -437,14 +443,35 @@ impl StageClock for WallClock {
     }
 }
 
-fn run_slam(recording: &Path, config: SlamConfig) -> Result<(OfflineRun, SlamReport)> {
+/// A map file and its structure mask.
+struct LoadedMap {
+    config: MapConfig,
+    mask: Arc<OverheadMap>,
+}
+
+fn load_map(path: &Path) -> Result<LoadedMap> {
+    let config = MapConfig::load(path)?;
+    let mask = config.load_mask()?.with_context(|| format!("{}: names no overhead_mask", path.display()))?;
+    Ok(LoadedMap { config, mask: Arc::new(mask) })
+}
+
+/// Anchoring at the map's fix, with the overhead-image factors or without (the baseline).
+fn map_aiding(map: &LoadedMap, overhead_factors: bool) -> MapAiding {
+    MapAiding {
+        fix: map.config.initial_fix(),
+        map: overhead_factors.then(|| map.mask.clone()),
+        clock: Box::new(WallClock(std::time::Instant::now())),
+    }
+}
+
+fn run_slam(recording: &Path, config: SlamConfig, aiding: Option<MapAiding>) -> Result<(OfflineRun, SlamReport)> {
     let size = std::fs::metadata(recording).with_context(|| format!("reading {}", recording.display()))?.len();
     let bar = ProgressBar::new(size.max(1)).with_style(
         ProgressStyle::with_template("slam {bar:40} {percent:>3}% {elapsed_precise} eta {eta}")
             .expect("valid template"),
     );
     let start = std::time::Instant::now();
-    let run = run_recording(recording, config, Box::new(WallClock(start)), |off| bar.set_position(off))?;
+    let run = run_recording(recording, config, aiding, Box::new(WallClock(start)), |off| bar.set_position(off))?;
     bar.finish_and_clear();
     for w in &run.warnings {
         eprintln!("warning: {w}");
@@ -472,6 +499,19 @@ fn print_metrics(r: &SlamReport) {
                 m.position_mae_m, m.position_rmse_m, m.yaw_mae_deg, m.yaw_rmse_deg, m.ate_rmse_m
             );
         }
+    }
+    if let Some(a) = &r.slam_absolute_metrics {
+        println!(
+            "in the map frame: position MAE {:.3} m, RMSE {:.3} m, max {:.3} m; yaw MAE {:.2} deg",
+            a.position_mae_m, a.position_rmse_m, a.position_max_m, a.yaw_mae_deg
+        );
+    }
+    if let Some(o) = &r.overhead {
+        let g = &r.global_factors;
+        println!(
+            "overhead-image factors: {} queries, {} registered {:?}; {} accepted, rejected {:?}",
+            o.queries, o.registered, o.rejected, g.accepted, g.rejected
+        );
     }
 }
 

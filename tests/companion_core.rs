@@ -128,6 +128,9 @@ fn with_map() -> CompanionConfig {
             initial_north_m: 10.0,
             initial_east_m: -5.0,
             initial_heading_deg: 45.0,
+            initial_sigma_m: 1.0,
+            initial_sigma_deg: 1.0,
+            colours: Default::default(),
         }),
         ..CompanionConfig::default()
     }

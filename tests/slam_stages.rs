@@ -88,7 +88,7 @@ fn run(arrivals: &[Arrival], name: &str) -> OfflineRun {
         w.write(a.stream, a.t_ns, &a.bytes).unwrap();
     }
     drop(w);
-    let run = run_recording(&path, SlamConfig::default(), Box::new(NoClock), |_| {}).unwrap();
+    let run = run_recording(&path, SlamConfig::default(), None, Box::new(NoClock), |_| {}).unwrap();
     std::fs::remove_file(&path).ok();
     run
 }

@@ -2,6 +2,10 @@
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use oislam::overhead::MapConfig;
+use oislam::record::GroundTruth;
+use oislam::sim::export::write_overhead_map;
+use oislam::sim::overhead::CameraModel;
 use oislam::sim::vehicle::{Vehicle, VehicleLimits};
 use oislam::sim::{MissionConfig, resolve_trajectory, resolve_world};
 use oislam::sim::{Trajectory, World};
@@ -168,7 +172,8 @@ fn run(cli: Cli) -> Result<()> {
             };
             let (mav_addr, sonar_addr) = (tcp.local_addr()?, sonar.data.local_addr()?);
             if let Some(path) = &companion_config {
-                let text = companion_config_text(&world, &trajectory, mav_addr, sonar_addr, sonar_status_to);
+                let endpoints = (mav_addr, sonar_addr, sonar_status_to);
+                let text = companion_config_text(path, &world, &trajectory, mission.seed, endpoints)?;
                 std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
             }
             println!("mavlink tcp {mav_addr} sonar tcp {sonar_addr} status to udp {sonar_status_to}");
@@ -205,7 +210,8 @@ fn run(cli: Cli) -> Result<()> {
             let (world, trajectory) = mission.resolve()?;
             if let Some(path) = &companion_config {
                 let at = |p: u16| SocketAddr::from(([127, 0, 0, 1], p));
-                let text = companion_config_text(&world, &trajectory, at(5760), at(52100), at(52102));
+                let endpoints = (at(5760), at(52100), at(52102));
+                let text = companion_config_text(path, &world, &trajectory, mission.seed, endpoints)?;
                 std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
             }
             let start = Vehicle::new(&trajectory, VehicleLimits::default()).state;
@@ -255,31 +261,40 @@ fn run(cli: Cli) -> Result<()> {
 const DEFAULT_PARAMS: &str = include_str!("../../firmware-params/ardusub-4.5-extnav.params");
 
 /// A companion configuration that talks to this run: the autopilot on its TCP port, the sonar
-/// at its data port, the map georeferenced as the world, the dive starting where the mission does.
+/// at its data port, and the map: the world's overhead image and mask written beside the file,
+/// the dive starting where the mission does, perturbed by sigma 1 m and 1 deg (the paper's fix).
 fn companion_config_text(
+    path: &Path,
     world: &World,
     trajectory: &Trajectory,
-    mavlink: SocketAddr,
-    sonar: SocketAddr,
-    status: SocketAddr,
-) -> String {
-    let start = world.georef.local_to_ned(Vehicle::new(trajectory, VehicleLimits::default()).state.pose.translation());
-    format!(
+    seed: u64,
+    endpoints: (SocketAddr, SocketAddr, SocketAddr),
+) -> Result<String> {
+    let (mavlink, sonar, status) = endpoints;
+    let pose = Vehicle::new(trajectory, VehicleLimits::default()).state.pose;
+    let start = world.georef.local_to_ned(pose.translation());
+    let truth = GroundTruth {
+        north: start.x,
+        east: start.y,
+        yaw: pose.yaw + world.georef.x_axis_heading_deg.to_radians(),
+        ..GroundTruth::default()
+    };
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let map = write_overhead_map(world, &CameraModel { seed, ..CameraModel::default() }, truth, seed, dir)?;
+    #[derive(serde::Serialize)]
+    struct MapSection {
+        map: MapConfig,
+    }
+    let map = toml::to_string(&MapSection { map }).context("map section")?;
+    Ok(format!(
         "# Written by oislam-hil serve for this run.\n\
          [autopilot]\nconnection = \"tcpout:{mavlink}\"\n\n\
          [sonar]\naddress = \"{}\"\ndata_port = {}\nstatus_port = {}\n\n\
-         [map]\ninitial_north_m = {:.3}\ninitial_east_m = {:.3}\ninitial_heading_deg = 0.0\n\n\
-         [map.georef]\nlatitude_deg = {}\nlongitude_deg = {}\nx_axis_heading_deg = {}\n\n\
-         [recorder]\ndirectory = \"recordings\"\n",
+         [recorder]\ndirectory = \"recordings\"\n\n{map}",
         sonar.ip(),
         sonar.port(),
         status.port(),
-        start.x,
-        start.y,
-        world.georef.latitude_deg,
-        world.georef.longitude_deg,
-        world.georef.x_axis_heading_deg,
-    )
+    ))
 }
 
 fn print_report(r: &ServeReport) {

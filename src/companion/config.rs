@@ -3,7 +3,7 @@
 //! (with their line); impossible values are errors naming their key. `oislam config check`
 //! prints every problem at once.
 
-use crate::overhead::Georeference;
+pub use crate::overhead::MapConfig;
 use crate::slam::driver::SlamConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -143,21 +143,6 @@ impl SonarConfig {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct MapConfig {
-    pub georef: Georeference,
-    /// The georeferenced overhead image (PNG with a world file) and its class mask.
-    #[serde(default)]
-    pub overhead_image: Option<String>,
-    #[serde(default)]
-    pub overhead_mask: Option<String>,
-    /// Where the dive starts, NED metres from the georeference and heading in degrees.
-    pub initial_north_m: f64,
-    pub initial_east_m: f64,
-    pub initial_heading_deg: f64,
-}
-
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum OutputMessage {
@@ -233,7 +218,12 @@ impl CompanionConfig {
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let name = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: name.clone(), source })?;
-        Self::parse(&text, &name)
+        let mut c = Self::parse(&text, &name)?;
+        // The map's files are named relative to the configuration file.
+        if let Some(m) = &mut c.map {
+            m.resolve_paths(path.parent().unwrap_or(Path::new(".")));
+        }
+        Ok(c)
     }
 
     pub fn parse(text: &str, name: &str) -> Result<Self, ConfigError> {
@@ -337,18 +327,7 @@ impl CompanionConfig {
             p.push(format!("mounting.tilt_deg: {} is outside 0..=60 (downwards)", m.tilt_deg));
         }
         if let Some(map) = &self.map {
-            if !map.georef.is_valid() {
-                p.push("map.georef: latitude must be within +-84 deg, longitude within +-180".into());
-            }
-            for (k, v) in [
-                ("initial_north_m", map.initial_north_m),
-                ("initial_east_m", map.initial_east_m),
-                ("initial_heading_deg", map.initial_heading_deg),
-            ] {
-                if !v.is_finite() {
-                    p.push(format!("map.{k}: {v} is not a number"));
-                }
-            }
+            p.extend(map.problems().into_iter().map(|m| format!("map.{m}")));
         }
         let o = &self.output;
         if !(4.0..=50.0).contains(&o.rate_hz) {

@@ -10,11 +10,13 @@ use crate::autopilot::MavlinkEncoder;
 use crate::autopilot::output::PositionEstimate;
 use crate::geometry::{Mat3, Point2, Pose2, Tangent};
 use crate::overhead::Georeference;
+use crate::overhead::OverheadMap;
 use crate::record::Stream;
 use crate::slam::driver::StageClock;
-use crate::slam::offline::{Feeder, OfflineRun};
+use crate::slam::offline::{Feeder, MapAiding, OfflineRun};
 use crate::sonar::protocol::StatusMessage;
 use mavlink::dialects::ardupilotmega as mav;
+use std::sync::Arc;
 
 /// DVL silence after which the estimate is called degraded.
 const DVL_SILENCE_S: f64 = 2.0;
@@ -49,8 +51,6 @@ pub struct Companion {
     estimates: EstimateStream,
     encoder: MavlinkEncoder,
     config: CompanionConfig,
-    /// Where SLAM's origin (the start of dead reckoning) is, NED from the map's georeference.
-    start: Point2,
     map: Option<Georeference>,
     depth: Option<f64>,
     attitude: (f64, f64),
@@ -68,14 +68,16 @@ impl Companion {
     pub fn new(mut config: CompanionConfig, clock: Box<dyn StageClock>) -> Self {
         config.slam = config.effective_slam();
         let map = config.map.as_ref().map(|m| m.georef);
-        let start =
-            config.map.as_ref().map_or(Point2::new(0.0, 0.0), |m| Point2::new(m.initial_north_m, m.initial_east_m));
+        let mut feeder = Feeder::new(config.slam.clone(), clock);
+        // With a map, SLAM lives in the map's frame from the initial fix on.
+        if let Some(m) = &config.map {
+            feeder.slam.set_initial_fix(m.initial_fix());
+        }
         Self {
-            feeder: Feeder::new(config.slam.clone(), clock),
+            feeder,
             session: AutopilotSession::new(config.autopilot.clone(), map),
             estimates: EstimateStream::new(config.output.clone()),
             encoder: config.autopilot.signing_key().map_or_else(MavlinkEncoder::new, |k| MavlinkEncoder::signing(k, 0)),
-            start,
             map,
             depth: None,
             attitude: (0.0, 0.0),
@@ -87,6 +89,14 @@ impl Companion {
             last_estimate: None,
             now: 0.0,
             config,
+        }
+    }
+
+    /// Adds the overhead-image factors from the configured map's mask (loaded by the caller:
+    /// the core does no I/O); `clock` times the aiding's stages on its own thread.
+    pub fn aid_with_overhead_map(&mut self, mask: Arc<OverheadMap>, clock: Box<dyn StageClock>) {
+        if let Some(m) = &self.config.map {
+            self.feeder.aid(MapAiding { fix: m.initial_fix(), map: Some(mask), clock });
         }
     }
 
@@ -250,13 +260,14 @@ impl Companion {
         let slam = &self.feeder.slam;
         let dr = slam.dead_reckoning.pose_at(t)?;
         let bridged = slam.dead_reckoning.bridged_s_at(t);
-        let (pose, base_cov, since, held) = match slam.estimate_at(t) {
-            Some(p) => {
-                let kf = slam.keyframes.last()?;
-                let cov = self.keyframe_covariance.unwrap_or_else(|| prior_covariance(&self.config));
-                (p, cov, kf.dead_reckoning.between(&dr).translation().norm(), bridged - kf.bridged_s)
-            }
-            None => (dr, prior_covariance(&self.config), dr.translation().norm(), bridged),
+        let pose = slam.estimate_at(t)?;
+        let (base_cov, since, held) = match slam.keyframes.last() {
+            Some(kf) => (
+                self.keyframe_covariance.unwrap_or_else(|| prior_covariance(&self.config)),
+                kf.dead_reckoning.between(&dr).translation().norm(),
+                bridged - kf.bridged_s,
+            ),
+            None => (prior_covariance(&self.config), dr.translation().norm(), bridged),
         };
         // Dead reckoning since the last keyframe widens the keyframe's marginal, and more so
         // over a DVL dropout.
@@ -269,7 +280,7 @@ impl Companion {
         // EKF3 takes the position of the point VISO_POS_X/Y names (the DVL, which shares the
         // parameters with the body odometry) and removes the lever arm itself.
         let arm = &self.config.slam.dead_reckoning;
-        let offset = self.start + self.origin_offset() + Point2::new(arm.dvl_x_m, arm.dvl_y_m).rotate(pose.yaw);
+        let offset = self.origin_offset() + Point2::new(arm.dvl_x_m, arm.dvl_y_m).rotate(pose.yaw);
         let candidate = Candidate {
             t,
             pose: Pose2::new(pose.x + offset.x, pose.y + offset.y, pose.yaw),
@@ -302,6 +313,6 @@ impl Companion {
 }
 
 fn prior_covariance(config: &CompanionConfig) -> Mat3 {
-    let s = config.slam.noise.prior_sigmas;
+    let s = config.map.as_ref().map_or(config.slam.noise.prior_sigmas, |m| m.initial_fix().sigmas);
     Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2]))
 }

@@ -7,13 +7,16 @@ use super::config::CompanionConfig;
 use super::core::Companion;
 use super::estimate::EstimateStats;
 use crate::autopilot::output::PositionEstimate;
+use crate::overhead::OverheadMap;
 use crate::record::import::{Imported, OculusDumpSource, TlogSource, merge};
 use crate::record::{MAGIC, RecordError, RecordReader};
+use crate::slam::driver::NoClock;
 use crate::slam::driver::StageClock;
 use crate::slam::offline::OfflineRun;
 use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::Path;
+use std::sync::Arc;
 
 const TICK_NS: u64 = (super::core::TICK_S * 1e9) as u64;
 
@@ -71,6 +74,11 @@ pub fn replay_file(
         File::open(p).map(BufReader::new).map_err(|source| RecordError::Io { path: p.display().to_string(), source })
     };
     let kind = detect(path)?;
+    let mask = config.map.as_ref().map(|m| m.load_mask()).transpose().map_err(|e| RecordError::Unreadable {
+        path: path.display().to_string(),
+        reason: format!("the configured map: {e}"),
+    })?;
+    let config = Aided { config, mask: mask.flatten().map(Arc::new) };
     match (kind, sonar_dump) {
         (SourceKind::Recording, None) => {
             let mut reader = RecordReader::open(path)?;
@@ -102,14 +110,23 @@ pub fn replay_file(
     }
 }
 
+/// The companion configuration and the structure mask its map names (loaded).
+pub struct Aided {
+    pub config: CompanionConfig,
+    pub mask: Option<Arc<OverheadMap>>,
+}
+
 /// Records in time order through the core, ticking every 20 ms of their time.
 pub fn replay_records(
     records: impl Iterator<Item = Result<Imported, RecordError>>,
-    config: CompanionConfig,
+    aided: Aided,
     clock: Box<dyn StageClock>,
     mut progress: impl FnMut(u64),
 ) -> Replay {
-    let mut core = Companion::new(config, clock);
+    let mut core = Companion::new(aided.config, clock);
+    if let Some(mask) = aided.mask {
+        core.aid_with_overhead_map(mask, Box::new(NoClock));
+    }
     let mut warnings = Vec::new();
     let mut estimates = Vec::new();
     let mut notices = Vec::new();

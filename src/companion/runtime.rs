@@ -27,6 +27,8 @@ pub enum RuntimeError {
     Start(std::io::Error),
     #[error("the core thread failed")]
     Core,
+    #[error("map: {0}")]
+    Map(#[from] crate::overhead::MapError),
 }
 
 /// The companion's monotonic clock: nanoseconds since the process started the runtime. Every
@@ -71,6 +73,7 @@ pub struct RunSummary {
 /// Runs until SIGINT or SIGTERM (or `stop` turning true, for in-process use).
 pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Result<RunSummary, RuntimeError> {
     let endpoint = Endpoint::parse(&config.autopilot.connection).map_err(RuntimeError::Endpoint)?;
+    let mask = config.map.as_ref().map(|m| m.load_mask()).transpose()?.flatten().map(Arc::new);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -86,7 +89,7 @@ pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Resu
         let clock = clock.clone();
         std::thread::Builder::new()
             .name("oislam-core".into())
-            .spawn(move || core_loop(config, clock, from_io, to_link))
+            .spawn(move || core_loop(config, mask, clock, from_io, to_link))
             .map_err(RuntimeError::Start)?
     };
     rt.block_on(async {
@@ -189,12 +192,16 @@ fn start_recorder(config: &CompanionConfig) -> (Option<Recorder>, Option<PathBuf
 
 fn core_loop(
     config: CompanionConfig,
+    mask: Option<Arc<crate::overhead::OverheadMap>>,
     clock: Clock,
     mut from_io: mpsc::Receiver<Input>,
     to_link: mpsc::Sender<Vec<u8>>,
 ) -> RunSummary {
     let (mut recorder, recording, mut recording_failure) = start_recorder(&config);
     let mut companion = Companion::new(config, Box::new(clock.clone()));
+    if let Some(mask) = mask {
+        companion.aid_with_overhead_map(mask, Box::new(clock.clone()));
+    }
     if let Some(e) = &recording_failure {
         companion.session.say(Notice::warning(format!("oislam: not recording: {e}")));
     }

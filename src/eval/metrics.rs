@@ -154,6 +154,33 @@ pub fn evaluate(estimate: &Trajectory, truth: &Trajectory) -> Result<Metrics, Me
     })
 }
 
+/// Errors in the map frame itself, no alignment: what ArduSub navigates on.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct AbsoluteMetrics {
+    pub matched: usize,
+    pub position_mae_m: f64,
+    pub position_rmse_m: f64,
+    pub position_max_m: f64,
+    pub yaw_mae_deg: f64,
+}
+
+pub fn evaluate_absolute(estimate: &Trajectory, truth: &Trajectory) -> Result<AbsoluteMetrics, MetricsError> {
+    let pairs: Vec<(Pose2, Pose2)> =
+        estimate.stamps.iter().zip(&estimate.poses).filter_map(|(t, e)| truth.at(*t).map(|g| (*e, g))).collect();
+    if pairs.is_empty() {
+        return Err(MetricsError::NoOverlap { est_span: estimate.span(), truth_span: truth.span() });
+    }
+    let n = pairs.len() as f64;
+    let pos: Vec<f64> = pairs.iter().map(|(e, g)| e.translation().distance(g.translation())).collect();
+    Ok(AbsoluteMetrics {
+        matched: pairs.len(),
+        position_mae_m: pos.iter().sum::<f64>() / n,
+        position_rmse_m: (pos.iter().map(|x| x * x).sum::<f64>() / n).sqrt(),
+        position_max_m: pos.iter().copied().fold(0.0, f64::max),
+        yaw_mae_deg: pairs.iter().map(|(e, g)| wrap_angle(e.yaw - g.yaw).abs().to_degrees()).sum::<f64>() / n,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -7,8 +7,11 @@ use super::overhead::{CameraModel, render_overhead};
 use super::trajectory::Trajectory;
 use super::world::World;
 use crate::eval::pictures::{save_png, world_picture};
-use crate::overhead::write_georeference_files;
+use crate::overhead::{MapConfig, write_georeference_files};
 use crate::record::{GroundTruth, RecordError, RecordWriter, Stream};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -45,6 +48,55 @@ pub fn tum_line(t_s: f64, g: &GroundTruth) -> String {
     format!("{t_s:.6} {:.6} {:.6} {:.6} 0 0 {s:.9} {c:.9}", g.north, g.east, g.depth)
 }
 
+/// The map file of a simulated mission: the mask and image written beside it, and the initial
+/// fix as the paper has it, the true start perturbed by sigma 1 m and 1 deg (seeded).
+pub fn simulated_map(world: &World, start: GroundTruth, seed: u64) -> MapConfig {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0F1C_5EED);
+    let unit = Normal::new(0.0, 1.0).expect("unit normal");
+    let mut n = || unit.sample(&mut rng);
+    MapConfig {
+        georef: world.georef,
+        overhead_image: Some("overhead.png".into()),
+        overhead_mask: Some("overhead_mask.png".into()),
+        colours: Default::default(),
+        initial_north_m: start.north + n(),
+        initial_east_m: start.east + n(),
+        initial_heading_deg: start.yaw.to_degrees() + n(),
+        initial_sigma_m: 1.0,
+        initial_sigma_deg: 1.0,
+    }
+}
+
+/// The files `write_overhead_map` writes.
+pub const MAP_FILES: [&str; 7] = [
+    "overhead.png",
+    "overhead.pgw",
+    "overhead.prj",
+    "overhead_mask.png",
+    "overhead_mask.pgw",
+    "overhead_mask.prj",
+    "map.toml",
+];
+
+/// Renders the world's overhead image and mask into `dir` with their world files, and returns
+/// the map (paths relative to `dir`) with the perturbed initial fix of a mission starting at
+/// `start`.
+pub fn write_overhead_map(
+    world: &World,
+    camera: &CameraModel,
+    start: GroundTruth,
+    seed: u64,
+    dir: &Path,
+) -> Result<MapConfig, ExportError> {
+    let overhead = render_overhead(world, camera);
+    for (name, img) in [("overhead.png", &overhead.rgb), ("overhead_mask.png", &overhead.mask)] {
+        let p = dir.join(name);
+        img.save(&p).map_err(|source| ExportError::Image { path: p.clone(), source })?;
+        write_georeference_files(&p, &overhead.grid, &world.georef).map_err(io(&p))?;
+    }
+    Ok(simulated_map(world, start, seed))
+}
+
 pub fn write_simulation(
     world: &World,
     trajectory: &Trajectory,
@@ -74,6 +126,7 @@ pub fn write_simulation(
     let mut records: BTreeMap<String, u64> = BTreeMap::new();
     let mut bytes = 0u64;
     let mut first_t: Option<u64> = None;
+    let mut start: Option<GroundTruth> = None;
     let mut last_t = 0u64;
     let mut error: Option<ExportError> = None;
     run_mission(
@@ -90,9 +143,11 @@ pub fn write_simulation(
             bytes += a.bytes.len() as u64;
             if a.stream == Stream::GroundTruth
                 && let Some(g) = GroundTruth::decode(&a.bytes)
-                && let Err(e) = writeln!(tum, "{}", tum_line(a.t_ns as f64 * 1e-9, &g))
             {
-                error = Some(ExportError::Io { path: tum_path.clone(), source: e });
+                start.get_or_insert(g);
+                if let Err(e) = writeln!(tum, "{}", tum_line(a.t_ns as f64 * 1e-9, &g)) {
+                    error = Some(ExportError::Io { path: tum_path.clone(), source: e });
+                }
             }
             if let Err(e) = writer.write(a.stream, a.t_ns, &a.bytes) {
                 error = Some(e.into());
@@ -106,14 +161,12 @@ pub fn write_simulation(
     writer.flush()?;
     tum.flush().map_err(io(&tum_path))?;
 
-    let overhead = render_overhead(world, camera);
-    for (name, img) in [("overhead.png", &overhead.rgb), ("overhead_mask.png", &overhead.mask)] {
-        let p = file(name);
-        img.save(&p).map_err(|source| ExportError::Image { path: p.clone(), source })?;
-        write_georeference_files(&p, &overhead.grid, &world.georef).map_err(io(&p))?;
-        file(&name.replace(".png", ".pgw"));
-        file(&name.replace(".png", ".prj"));
-    }
+    let map = write_overhead_map(world, camera, start.unwrap_or_default(), config.seed, out)?;
+    MAP_FILES.iter().for_each(|f| {
+        file(f);
+    });
+    let map_path = out.join("map.toml");
+    std::fs::write(&map_path, toml::to_string(&map).expect("map serialises")).map_err(io(&map_path))?;
     let world_path = file("world.toml");
     std::fs::write(&world_path, world.to_toml()).map_err(io(&world_path))?;
     let traj_path = file("trajectory.toml");

@@ -74,6 +74,9 @@ fn colour_of(o: &WorldObject) -> [f64; 3] {
     }
 }
 
+/// Outlines painted between the waterline and the top of an object.
+const SWEEP_STEPS: usize = 4;
+
 pub fn render_overhead(world: &World, camera: &CameraModel) -> OverheadImage {
     let (lo, hi) = extent_ned(world);
     let grid = ImageGrid::covering(lo, hi, camera.resolution_m);
@@ -131,7 +134,11 @@ pub fn render_overhead(world: &World, camera: &CameraModel) -> OverheadImage {
     for o in order {
         let base = colour_of(o);
         let class = if o.class == ObjectClass::Vessel { MaskClass::Vessel } else { MaskClass::Structure };
-        for poly in to_pixels(o, Point2::default(), o.height_m) {
+        // The camera sees the top displaced by its height and, between it and the waterline,
+        // the faces turned towards the nadir: the sweep of the outline from lift 0 to the top.
+        let sweep =
+            (0..=SWEEP_STEPS).flat_map(|i| to_pixels(o, Point2::default(), o.height_m * i as f64 / SWEEP_STEPS as f64));
+        for poly in sweep {
             fill_polygon(&poly, w, h, |x, y| {
                 let n = if camera.texture { (hash_noise(x, y, camera.seed ^ 0x55) - 0.5) * 18.0 } else { 0.0 };
                 rgb.put_pixel(x, y, Rgb(base.map(|c| (c + n).clamp(0.0, 255.0) as u8)));

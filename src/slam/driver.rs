@@ -5,12 +5,13 @@
 
 use super::cfar::{Cfar, CfarConfig};
 use super::dead_reckoning::{DeadReckoning, DeadReckoningConfig};
+use super::global::{GlobalFactorConfig, GlobalFactors, GlobalMeasurement};
 use super::icp::{ConsensusGrid, GuessSearch, Icp, IcpConfig, IcpResult, ScanTarget};
 use super::pcm::{CHI2_3DOF_99, LoopCandidate, maximum_consistent_set};
 use super::pose_graph::{LmParams, NoiseModel, PoseGraph, RobustKernel, Values};
 use super::projection::{ProjectionConfig, Projector, voxel_downsample};
 use crate::geometry::{Mat3, Point2, Pose2, Tangent};
-use crate::sonar::PolarImage;
+use crate::sonar::{Fan, PolarImage};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashSet};
 
@@ -132,6 +133,10 @@ pub struct SlamConfig {
     pub nssm: NssmConfig,
     pub noise: NoiseConfig,
     pub optimizer: LmParams,
+    /// Absolute factors in the map frame (the overhead-image factors).
+    pub global_factors: GlobalFactorConfig,
+    /// Registration to the overhead map (used when a map is given).
+    pub overhead: crate::overhead::OverheadConfig,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -190,6 +195,19 @@ pub struct Keyframe {
     pub bridged_s: f64,
     /// Detections in the vehicle frame.
     pub points: Vec<Point2>,
+    /// The field of view of the keyframe's ping.
+    pub fan: Fan,
+}
+
+/// Where the dive started in the map frame (NED from the map's georeference) and how well
+/// that is known: the first keyframe's prior, so that the graph lives in the map frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InitialFix {
+    pub north_m: f64,
+    pub east_m: f64,
+    pub heading_rad: f64,
+    /// Sigmas: m, m, rad.
+    pub sigmas: [f64; 3],
 }
 
 /// A factor the driver added between keyframes, for reports and pictures.
@@ -232,6 +250,10 @@ pub struct Slam {
     pub links: Vec<Link>,
     pub stats: SlamStats,
     clock: Box<dyn StageClock>,
+    initial_fix: Option<InitialFix>,
+    /// Absolute measurements waiting for the next keyframe (where they enter the graph).
+    queued_global: Vec<GlobalMeasurement>,
+    pub global: GlobalFactors,
 }
 
 fn noise(s: &[f64; 3]) -> NoiseModel {
@@ -254,6 +276,9 @@ impl Slam {
             links: Vec::new(),
             stats: SlamStats::default(),
             clock,
+            initial_fix: None,
+            queued_global: Vec::new(),
+            global: GlobalFactors::new(config.global_factors),
             config,
         }
     }
@@ -264,6 +289,42 @@ impl Slam {
         let dt = self.clock.now_s() - t0;
         *self.stats.seconds.entry(stage.to_string()).or_default() += dt;
         out
+    }
+
+    pub fn config(&self) -> &SlamConfig {
+        &self.config
+    }
+
+    /// Anchors the graph in the map frame at the dive's start (before the first keyframe).
+    pub fn set_initial_fix(&mut self, fix: InitialFix) {
+        self.initial_fix = Some(fix);
+    }
+
+    /// Whether the graph lives in a map frame (an initial fix was given).
+    pub fn is_anchored(&self) -> bool {
+        self.initial_fix.is_some()
+    }
+
+    /// Where dead reckoning's origin lies in the graph's frame.
+    pub fn origin(&self) -> Point2 {
+        self.initial_fix.map_or(Point2::default(), |f| Point2::new(f.north_m, f.east_m))
+    }
+
+    /// An absolute measurement of a keyframe: it enters the graph (gated, checked against the
+    /// others) when the next keyframe is added, before that keyframe is optimised. A defined
+    /// point, so that a measurement computed on another thread gives the same result.
+    pub fn queue_global_measurement(&mut self, m: GlobalMeasurement) {
+        self.queued_global.push(m);
+    }
+
+    /// Whether a ping at `t` would become a keyframe.
+    pub fn is_keyframe_due(&self, t: f64) -> bool {
+        let Some(dr) = self.dead_reckoning.pose_at(t) else { return false };
+        let Some(last) = self.keyframes.last() else { return true };
+        let d = last.dead_reckoning.between(&dr);
+        let moved = d.translation().norm() >= self.config.keyframe.translation_m
+            || d.yaw.abs() >= self.config.keyframe.rotation_deg.to_radians();
+        t - last.time >= self.config.keyframe.min_interval_s && moved
     }
 
     pub fn add_attitude(&mut self, t: f64, yaw: f64, yaw_rate: f64) {
@@ -278,7 +339,10 @@ impl Slam {
     /// dead reckoning since it.
     pub fn estimate_at(&self, t: f64) -> Option<Pose2> {
         let dr = self.dead_reckoning.pose_at(t)?;
-        let k = self.keyframes.len().checked_sub(1)?;
+        let Some(k) = self.keyframes.len().checked_sub(1) else {
+            let o = self.origin();
+            return Some(Pose2::new(dr.x + o.x, dr.y + o.y, dr.yaw));
+        };
         let kf = &self.keyframes[k];
         Some(self.values.at(k).compose(&kf.dead_reckoning.between(&dr)))
     }
@@ -296,13 +360,8 @@ impl Slam {
         while self.recent.len() > self.config.keyframe.aggregate_pings.max(1) {
             self.recent.pop_front();
         }
-        if let Some(last) = self.keyframes.last() {
-            let d = last.dead_reckoning.between(&dr);
-            let moved = d.translation().norm() >= self.config.keyframe.translation_m
-                || d.yaw.abs() >= self.config.keyframe.rotation_deg.to_radians();
-            if t - last.time < self.config.keyframe.min_interval_s || !moved {
-                return None;
-            }
+        if !self.is_keyframe_due(t) {
+            return None;
         }
         let inv = dr.inverse();
         let gathered: Vec<Point2> = self
@@ -316,8 +375,11 @@ impl Slam {
         let points = self.timed("projection", |s| s.projector.filter(&gathered));
         let k = self.keyframes.len();
         let bridged_s = self.dead_reckoning.bridged_s_at(t);
-        self.keyframes.push(Keyframe { time: t, dead_reckoning: dr, bridged_s, points });
+        self.keyframes.push(Keyframe { time: t, dead_reckoning: dr, bridged_s, points, fan: img.fan() });
         self.stats.keyframes += 1;
+        for m in std::mem::take(&mut self.queued_global) {
+            self.timed("global", |s| s.global.insert(m, &mut s.graph, &s.values));
+        }
         self.add_keyframe_factors(k, dr);
         self.timed("optimize", |s| s.optimize());
         if self.config.nssm.enable && k >= self.config.nssm.min_separation {
@@ -333,8 +395,12 @@ impl Slam {
     fn add_keyframe_factors(&mut self, k: usize, dr: Pose2) {
         let n = self.config.noise;
         if k == 0 {
-            self.values.insert(0, dr);
-            self.graph.add_prior(0, dr, noise(&n.prior_sigmas));
+            let (pose, sigmas) = match self.initial_fix {
+                Some(f) => (Pose2::new(f.north_m + dr.x, f.east_m + dr.y, f.heading_rad), f.sigmas),
+                None => (dr, n.prior_sigmas),
+            };
+            self.values.insert(0, pose);
+            self.graph.add_prior(0, pose, noise(&sigmas));
         } else {
             let odom = self.keyframes[k - 1].dead_reckoning.between(&dr);
             let guess = self.values.at(k - 1).compose(&odom);

@@ -5,6 +5,7 @@ pub mod cfar;
 pub mod dead_reckoning;
 pub mod driver;
 pub mod g2o;
+pub mod global;
 pub mod icp;
 pub mod offline;
 pub mod pcm;

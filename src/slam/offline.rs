@@ -5,17 +5,19 @@
 //! ([`BootClock`]); DVL reports at their arrival (the DVL extension sends no time); pings at
 //! arrival minus the two-way travel to the set range and the transfer at 100 Mbit/s.
 
-use super::driver::{Slam, SlamConfig, StageClock};
+use super::driver::{InitialFix, Slam, SlamConfig, StageClock};
 use crate::autopilot::TelemetrySample;
 use crate::autopilot::intake::{BootClock, MavlinkFramer, sample_of};
 use crate::eval::metrics::Trajectory;
 use crate::geometry::Pose2;
+use crate::overhead::{OverheadAiding, OverheadMap, OverheadOutcome, OverheadQuery, OverheadStats, OverheadWorker};
 use crate::record::{GroundTruth, RecordError, RecordReader, Stream};
 use crate::sonar::protocol::Message;
 use crate::sonar::{Framer, PolarImage};
 use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega::MavMessage;
 use std::path::Path;
+use std::sync::Arc;
 
 /// What a run produced besides the driver's own state.
 pub struct OfflineRun {
@@ -29,6 +31,19 @@ pub struct OfflineRun {
     pub sonar_pings: u64,
     pub mavlink_frames: u64,
     pub mavlink_skipped_bytes: u64,
+    /// The overhead-image aiding's counts, when it ran.
+    pub overhead: Option<OverheadStats>,
+    /// What came of each keyframe's query, in keyframe order.
+    pub overhead_outcomes: Vec<OverheadOutcome>,
+}
+
+/// What anchors a run in the map frame: the initial fix, and the overhead map whose factors
+/// correct it (None: the baseline, anchored at the same fix).
+pub struct MapAiding {
+    pub fix: InitialFix,
+    pub map: Option<Arc<OverheadMap>>,
+    /// The aiding's own clock for its stage timings (it runs on its own thread).
+    pub clock: Box<dyn StageClock>,
 }
 
 impl OfflineRun {
@@ -140,6 +155,8 @@ pub struct Feeder {
     dvl_late: u64,
     dvl_bridged: u64,
     last_speed_estimate: Option<f64>,
+    overhead: Option<(OverheadWorker, OverheadStats)>,
+    overhead_outcomes: Vec<OverheadOutcome>,
 }
 
 impl Feeder {
@@ -161,7 +178,48 @@ impl Feeder {
             dvl_late: 0,
             dvl_bridged: 0,
             last_speed_estimate: None,
+            overhead: None,
+            overhead_outcomes: Vec::new(),
         }
+    }
+
+    /// Anchors SLAM at the map's initial fix and, with a map, adds the overhead-image factors.
+    pub fn aid(&mut self, aiding: MapAiding) {
+        self.slam.set_initial_fix(aiding.fix);
+        if let Some(map) = aiding.map {
+            let p = &self.slam.config().projection;
+            let mount = Pose2::new(p.sonar_x_m, p.sonar_y_m, p.sonar_yaw_deg.to_radians());
+            let aid = OverheadAiding::new(map, &self.slam.config().overhead, mount, aiding.clock);
+            self.overhead = Some((OverheadWorker::spawn(aid), OverheadStats::default()));
+        }
+    }
+
+    /// A ping at `t` is about to be fed: if it will be a keyframe, the outcomes of the queries
+    /// of earlier keyframes are taken first (waiting for them if need be), so that they enter
+    /// the graph at the same point whatever the aiding thread's timing.
+    fn take_overhead_outcomes(&mut self, t: f64) {
+        let Some((worker, stats)) = &mut self.overhead else { return };
+        if worker.pending() == 0 || !self.slam.is_keyframe_due(t) {
+            return;
+        }
+        for o in worker.wait_all() {
+            stats.count(&o);
+            if let Ok(f) = &o.result {
+                self.slam.queue_global_measurement(f.measurement);
+            }
+            self.overhead_outcomes.push(o);
+        }
+    }
+
+    fn query_overhead(&mut self, k: usize) {
+        let Some((worker, _)) = &mut self.overhead else { return };
+        let kf = &self.slam.keyframes[k];
+        worker.submit(OverheadQuery {
+            key: k,
+            estimate: self.slam.values.at(k),
+            points: kf.points.clone(),
+            fan: kf.fan,
+        });
     }
 
     /// One record: bytes of `stream` that arrived at `t_ns`. Returns the keyframes it made and
@@ -224,7 +282,11 @@ impl Feeder {
                                 let img = PolarImage::from(&*p);
                                 let c = if p.speed_of_sound_used > 0.0 { p.speed_of_sound_used } else { 1500.0 };
                                 let t = arrival - 2.0 * img.max_range() / c - frame.len() as f64 * ETHERNET_S_PER_BYTE;
-                                made.extend(self.slam.add_ping(t, &img));
+                                self.take_overhead_outcomes(t);
+                                if let Some(k) = self.slam.add_ping(t, &img) {
+                                    self.query_overhead(k);
+                                    made.push(k);
+                                }
                             }
                             Ok(_) => {}
                             Err(_) => self.bad_pings += 1,
@@ -301,7 +363,18 @@ impl Feeder {
                 dr.rejected_non_finite, dr.rejected_out_of_order
             ));
         }
+        // The last keyframe's outcome has no next keyframe to enter at: counted, not used.
+        let mut outcomes = self.overhead_outcomes;
+        let overhead = self.overhead.map(|(mut worker, mut stats)| {
+            for o in worker.wait_all() {
+                stats.count(&o);
+                outcomes.push(o);
+            }
+            stats
+        });
         OfflineRun {
+            overhead,
+            overhead_outcomes: outcomes,
             duration_s: self.first.map_or(0.0, |f| (self.last - f) as f64 * 1e-9),
             sonar_pings: self.pings,
             mavlink_frames: self.mavlink.frames,
@@ -317,11 +390,15 @@ impl Feeder {
 pub fn run_recording(
     path: &Path,
     config: SlamConfig,
+    aiding: Option<MapAiding>,
     clock: Box<dyn StageClock>,
     mut progress: impl FnMut(u64),
 ) -> Result<OfflineRun, RecordError> {
     let mut reader = RecordReader::open(path)?;
     let mut feeder = Feeder::new(config, clock);
+    if let Some(a) = aiding {
+        feeder.aid(a);
+    }
     let mut warnings = Vec::new();
     for rec in reader.by_ref() {
         match rec {

@@ -51,6 +51,12 @@ pub fn maximum_consistent_set(candidates: &[LoopCandidate], poses: &[Pose2], bou
                 .collect()
         })
         .collect();
+    maximum_clique(&adj)
+}
+
+/// The largest clique of a symmetric consistency graph (exact: branch and bound), ties to
+/// the lexicographically first.
+pub fn maximum_clique(adj: &[Vec<bool>]) -> Vec<usize> {
     let mut best = Vec::new();
     let mut current = Vec::new();
     fn grow(adj: &[Vec<bool>], from: usize, current: &mut Vec<usize>, best: &mut Vec<usize>) {
@@ -69,7 +75,7 @@ pub fn maximum_consistent_set(candidates: &[LoopCandidate], poses: &[Pose2], bou
             }
         }
     }
-    grow(&adj, 0, &mut current, &mut best);
+    grow(adj, 0, &mut current, &mut best);
     best
 }
 

@@ -121,6 +121,7 @@ pub struct PriorFactor {
     pub key: Key,
     pub prior: Pose2,
     pub noise: NoiseModel,
+    pub kernel: RobustKernel,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -243,7 +244,12 @@ impl PoseGraph {
     }
 
     pub fn add_prior(&mut self, key: Key, prior: Pose2, noise: NoiseModel) {
-        self.add(Factor::Prior(PriorFactor { key, prior, noise }));
+        self.add_robust_prior(key, prior, noise, RobustKernel::None);
+    }
+
+    /// A prior that a robust kernel limits (a global measurement that may be wrong).
+    pub fn add_robust_prior(&mut self, key: Key, prior: Pose2, noise: NoiseModel, kernel: RobustKernel) {
+        self.add(Factor::Prior(PriorFactor { key, prior, noise, kernel }));
     }
 
     pub fn add_between(&mut self, key1: Key, key2: Key, measured: Pose2, noise: NoiseModel, kernel: RobustKernel) {
@@ -271,7 +277,9 @@ impl PoseGraph {
         self.factors
             .iter()
             .map(|f| match f {
-                Factor::Prior(p) => 0.5 * (p.noise.sqrt_information * p.error(&values.at(p.key))).norm_squared(),
+                Factor::Prior(p) => {
+                    0.5 * p.kernel.rho((p.noise.sqrt_information * p.error(&values.at(p.key))).norm_squared())
+                }
                 Factor::Between(b) => {
                     let s = (b.noise.sqrt_information * b.error(&values.at(b.key1), &values.at(b.key2))).norm_squared();
                     0.5 * b.kernel.rho(s)
@@ -336,7 +344,9 @@ impl PoseGraph {
             match *f {
                 Factor::Prior(p) => {
                     let (e, j) = p.linearize(&values.at(p.key));
-                    let (we, wj) = (p.noise.sqrt_information * e, p.noise.sqrt_information * j);
+                    let we = p.noise.sqrt_information * e;
+                    let w = p.kernel.weight(we.norm_squared()).sqrt();
+                    let (we, wj) = (we * w, p.noise.sqrt_information * j * w);
                     let h = wj.transpose() * wj;
                     block_values(&h, true, h_vals);
                     add_g(p.key, &(wj.transpose() * we));
@@ -512,7 +522,12 @@ mod tests {
             let n2 = numeric_jacobian(|d| b.error(&x1, &x2.retract(d)));
             assert!((j1 - n1).abs().max() < 1e-6, "{j1} {n1}");
             assert!((j2 - n2).abs().max() < 1e-6, "{j2} {n2}");
-            let p = PriorFactor { key: 0, prior: z, noise: NoiseModel::from_sigmas(1.0, 1.0, 1.0) };
+            let p = PriorFactor {
+                key: 0,
+                prior: z,
+                noise: NoiseModel::from_sigmas(1.0, 1.0, 1.0),
+                kernel: RobustKernel::None,
+            };
             let (_, jp) = p.linearize(&x1);
             let np = numeric_jacobian(|d| p.error(&x1.retract(d)));
             assert!((jp - np).abs().max() < 1e-6);

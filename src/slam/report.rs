@@ -4,7 +4,7 @@
 use super::driver::{Link, SlamConfig};
 use super::g2o;
 use super::offline::OfflineRun;
-use crate::eval::metrics::{Metrics, evaluate};
+use crate::eval::metrics::{AbsoluteMetrics, Metrics, evaluate, evaluate_absolute};
 use serde::Serialize;
 use std::path::Path;
 
@@ -22,6 +22,12 @@ pub struct SlamReport {
     /// Against the recording's ground truth, when it has one.
     pub dead_reckoning_metrics: Option<Metrics>,
     pub slam_metrics: Option<Metrics>,
+    /// In the map frame, when the run was anchored at a map's initial fix.
+    pub slam_absolute_metrics: Option<AbsoluteMetrics>,
+    /// Overhead-image aiding: queries, registrations, rejections by reason, seconds per stage.
+    pub overhead: Option<crate::overhead::OverheadStats>,
+    /// The absolute (OI) factors: received, accepted, rejected by reason.
+    pub global_factors: super::global::GlobalStats,
     pub wall_time_s: f64,
 }
 
@@ -41,6 +47,11 @@ pub fn report(run: &OfflineRun, recording: &Path, wall_time_s: f64) -> SlamRepor
             .then(|| evaluate(&run.dead_reckoning_at_keyframes(), &run.truth).ok())
             .flatten(),
         slam_metrics: has_truth.then(|| evaluate(&run.keyframe_trajectory(), &run.truth).ok()).flatten(),
+        slam_absolute_metrics: (has_truth && run.slam.is_anchored())
+            .then(|| evaluate_absolute(&run.keyframe_trajectory(), &run.truth).ok())
+            .flatten(),
+        overhead: run.overhead.clone(),
+        global_factors: run.slam.global.stats.clone(),
         wall_time_s,
     }
 }
@@ -61,6 +72,40 @@ pub fn write_outputs(run: &OfflineRun, config: &SlamConfig, report: &SlamReport,
     std::fs::write(out.join("graph.g2o"), g2o::write(run.slam.graph(), &run.slam.values, None))?;
     let links: Vec<&Link> = run.slam.links.iter().collect();
     std::fs::write(out.join("links.json"), serde_json::to_string(&links).expect("links serialise"))?;
+    if !run.overhead_outcomes.is_empty() {
+        std::fs::write(out.join("overhead_factors.csv"), overhead_csv(run))?;
+    }
     std::fs::write(out.join("config.toml"), toml::to_string(config).expect("config serialises"))?;
     std::fs::write(out.join("report.json"), serde_json::to_string_pretty(report).expect("report serialises"))
+}
+
+/// One line per overhead-image query: the keyframe, its time, the registration's verdict and,
+/// when it registered, the measured pose, the pose it was carved at and the overlap; then
+/// whether the factor entered the graph.
+fn overhead_csv(run: &OfflineRun) -> String {
+    let accepted: std::collections::HashSet<usize> = run.slam.global.accepted.iter().map(|m| m.key).collect();
+    let mut s =
+        String::from("keyframe,time,result,north,east,yaw,carved_north,carved_east,carved_yaw,overlap,in_graph\n");
+    for o in &run.overhead_outcomes {
+        let t = run.slam.keyframes.get(o.key).map_or(f64::NAN, |k| k.time);
+        match &o.result {
+            Ok(f) => {
+                let (m, c) = (f.measurement.pose, f.carved_at);
+                s.push_str(&format!(
+                    "{},{t:.3},registered,{:.3},{:.3},{:.5},{:.3},{:.3},{:.5},{:.3},{}\n",
+                    o.key,
+                    m.x,
+                    m.y,
+                    m.yaw,
+                    c.x,
+                    c.y,
+                    c.yaw,
+                    f.overlap,
+                    accepted.contains(&o.key)
+                ));
+            }
+            Err(why) => s.push_str(&format!("{},{t:.3},{why},,,,,,,,false\n", o.key)),
+        }
+    }
+    s
 }

@@ -15,7 +15,43 @@ pub struct PolarImage {
     pub intensity: Vec<u8>,
 }
 
+/// The sonar's horizontal field of view in its own frame (x forward, y starboard): first and
+/// last bearing (radians, port negative) and the range.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fan {
+    pub min_bearing: f64,
+    pub max_bearing: f64,
+    pub range_m: f64,
+}
+
+impl Fan {
+    /// Whether a point of the sonar frame is inside the fan.
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        let b = y.atan2(x);
+        x.hypot(y) <= self.range_m && b >= self.min_bearing && b <= self.max_bearing
+    }
+
+    /// A fan that can be drawn as a Cartesian footprint: finite, non-empty, less than 180 deg.
+    pub fn is_valid(&self) -> bool {
+        let half_pi = std::f64::consts::FRAC_PI_2;
+        self.range_m.is_finite()
+            && self.range_m > 0.0
+            && self.min_bearing > -half_pi
+            && self.max_bearing < half_pi
+            && self.min_bearing < self.max_bearing
+    }
+}
+
 impl PolarImage {
+    /// The field of view of this ping: its own bearing table and range.
+    pub fn fan(&self) -> Fan {
+        Fan {
+            min_bearing: self.bearings.first().copied().unwrap_or(0.0),
+            max_bearing: self.bearings.last().copied().unwrap_or(0.0),
+            range_m: self.max_range(),
+        }
+    }
+
     pub fn at(&self, row: usize, beam: usize) -> u8 {
         self.intensity[row * self.n_beams + beam]
     }

@@ -8,4 +8,4 @@ pub mod protocol;
 
 pub use device::{M750D_DEVICE_ID, M750D_LF_FREQUENCY_HZ, SonarDevice, bearing_table, range_resolution};
 pub use framing::{Framer, FramingError};
-pub use image::PolarImage;
+pub use image::{Fan, PolarImage};

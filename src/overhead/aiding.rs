@@ -1,0 +1,173 @@
+//! Overhead-image aiding: at each keyframe, carve the candidate image at the current estimate,
+//! register it, and turn the correction into the keyframe's pose in the map frame (the OI
+//! factor's measurement). It runs on its own thread so that a slow registration never delays
+//! SLAM; its result depends only on the query, so the thread's timing changes nothing.
+
+use super::candidate::{Fan, carve};
+use super::map::OverheadMap;
+use super::registration::{DirectRegistration, DirectRegistrationConfig, OverheadRegistration, Rejection};
+use crate::geometry::{Mat3, Point2, Pose2};
+use crate::slam::driver::StageClock;
+use crate::slam::global::GlobalMeasurement;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OverheadConfig {
+    pub direct: DirectRegistrationConfig,
+}
+
+/// What the aiding is asked at a keyframe.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OverheadQuery {
+    pub key: usize,
+    /// The keyframe's current estimate, map frame.
+    pub estimate: Pose2,
+    /// Its detections, vehicle frame.
+    pub points: Vec<Point2>,
+    pub fan: Fan,
+}
+
+/// What came of a query.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OverheadOutcome {
+    pub key: usize,
+    pub result: Result<OverheadFactor, Rejection>,
+    pub seconds: Vec<(&'static str, f64)>,
+}
+
+/// An accepted registration as a measurement of the keyframe, and what produced it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OverheadFactor {
+    pub measurement: GlobalMeasurement,
+    /// The estimate the candidate was carved at.
+    pub carved_at: Pose2,
+    pub overlap: f64,
+}
+
+pub struct OverheadAiding {
+    map: Arc<OverheadMap>,
+    registration: Box<dyn OverheadRegistration>,
+    /// The sonar head in the vehicle frame.
+    mount: Pose2,
+    clock: Box<dyn StageClock>,
+}
+
+impl OverheadAiding {
+    pub fn new(map: Arc<OverheadMap>, config: &OverheadConfig, mount: Pose2, clock: Box<dyn StageClock>) -> Self {
+        Self { map, registration: Box::new(DirectRegistration::new(config.direct)), mount, clock }
+    }
+
+    pub fn map(&self) -> &OverheadMap {
+        &self.map
+    }
+
+    /// Carve, register, compose: the keyframe's pose in the map frame.
+    pub fn measure(&self, q: &OverheadQuery) -> OverheadOutcome {
+        let now = || self.clock.now_s();
+        let t0 = now();
+        let mut seconds = Vec::new();
+        let done = |result, seconds| OverheadOutcome { key: q.key, result, seconds };
+        if !q.fan.is_valid() || !q.estimate.is_finite() {
+            return done(Err("no usable fan"), seconds);
+        }
+        let to_sonar = self.mount.inverse();
+        let points: Vec<Point2> = q.points.iter().map(|p| to_sonar.transform_point(*p)).collect();
+        let sonar_pose = q.estimate.compose(&self.mount);
+        let candidate = carve(&self.map, sonar_pose, q.fan, &points);
+        seconds.push(("carve", now() - t0));
+        if candidate.on_map == 0 {
+            return done(Err("off the map"), seconds);
+        }
+        let (r, more) = self.registration.register(&candidate, &now);
+        seconds.extend(more);
+        let r = match r {
+            Ok(r) => r,
+            Err(why) => return done(Err(why), seconds),
+        };
+        // The sonar's map pose is the carving pose moved by the correction; the vehicle's is that
+        // less the mounting: estimate ∘ M ∘ C ∘ M⁻¹. A perturbation of C maps through Ad(M).
+        let pose = sonar_pose.compose(&r.correction).compose(&to_sonar);
+        let Some(cov_c) = (r.information + Mat3::identity() * 1e-9).try_inverse() else {
+            return done(Err("degenerate information"), seconds);
+        };
+        let ad = self.mount.adjoint();
+        let covariance = ad * cov_c * ad.transpose();
+        let measurement = GlobalMeasurement { key: q.key, pose, covariance };
+        done(Ok(OverheadFactor { measurement, carved_at: q.estimate, overlap: r.overlap }), seconds)
+    }
+}
+
+/// Counts of the aiding for reports.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct OverheadStats {
+    pub queries: u64,
+    pub registered: u64,
+    pub rejected: BTreeMap<String, u64>,
+    pub seconds: BTreeMap<String, f64>,
+}
+
+impl OverheadStats {
+    pub fn count(&mut self, o: &OverheadOutcome) {
+        self.queries += 1;
+        match &o.result {
+            Ok(_) => self.registered += 1,
+            Err(why) => *self.rejected.entry((*why).into()).or_default() += 1,
+        }
+        for (stage, s) in &o.seconds {
+            *self.seconds.entry((*stage).into()).or_default() += s;
+        }
+    }
+}
+
+/// The aiding on its own thread: queries in order, outcomes in the same order.
+pub struct OverheadWorker {
+    queries: SyncSender<OverheadQuery>,
+    outcomes: Receiver<OverheadOutcome>,
+    pending: usize,
+}
+
+impl OverheadWorker {
+    pub fn spawn(aiding: OverheadAiding) -> Self {
+        let (qtx, qrx) = sync_channel::<OverheadQuery>(16);
+        let (otx, orx) = sync_channel::<OverheadOutcome>(16);
+        // Detached: it ends when the worker (its query sender) is dropped.
+        let _ = std::thread::Builder::new().name("oislam-overhead".into()).spawn(move || {
+            for q in qrx {
+                if otx.send(aiding.measure(&q)).is_err() {
+                    break;
+                }
+            }
+        });
+        Self { queries: qtx, outcomes: orx, pending: 0 }
+    }
+
+    /// Hands a query to the thread (blocks only when 16 are already waiting).
+    pub fn submit(&mut self, q: OverheadQuery) {
+        if self.queries.send(q).is_ok() {
+            self.pending += 1;
+        }
+    }
+
+    pub fn pending(&self) -> usize {
+        self.pending
+    }
+
+    /// Waits for every outcome not yet taken (in query order).
+    pub fn wait_all(&mut self) -> Vec<OverheadOutcome> {
+        let mut out = Vec::with_capacity(self.pending);
+        while self.pending > 0 {
+            self.pending -= 1;
+            match self.outcomes.recv() {
+                Ok(o) => out.push(o),
+                Err(_) => {
+                    self.pending = 0;
+                }
+            }
+        }
+        out
+    }
+}

@@ -1,0 +1,514 @@
+//! The overhead map: a georeferenced class mask of the harbour reduced to what does not move
+//! (static structure), held in tiles so that a 400 Mpx harbour costs memory only where there is
+//! structure, and read row by row from its PNG so that it is never held twice.
+//!
+//! Pixels map to NED metres from the map's georeference through one affine transform (the
+//! world file's six terms, rotation included, turned from UTM into the local tangent plane).
+
+use super::georef::{Georeference, utm_forward, utm_zone};
+use super::grid::{ImageGrid, MaskClass};
+use crate::geometry::Point2;
+use serde::{Deserialize, Serialize};
+use std::io::BufReader;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum MapError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+    #[error("{path}: not a readable PNG: {message}")]
+    Png { path: PathBuf, message: String },
+}
+
+fn invalid(path: &Path, message: impl Into<String>) -> MapError {
+    MapError::Invalid { path: path.into(), message: message.into() }
+}
+
+/// The colours the mask is painted in (`#RRGGBB`); a pixel takes the class of the nearest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MaskColours {
+    pub water: String,
+    pub structure: String,
+    pub vessel: String,
+}
+
+impl Default for MaskColours {
+    fn default() -> Self {
+        Self { water: "#0000FF".into(), structure: "#FFFFFF".into(), vessel: "#FF0000".into() }
+    }
+}
+
+fn parse_hex(s: &str) -> Option<[u8; 3]> {
+    let h = s.strip_prefix('#')?;
+    if h.len() != 6 {
+        return None;
+    }
+    let v = u32::from_str_radix(h, 16).ok()?;
+    Some([(v >> 16) as u8, (v >> 8) as u8, v as u8])
+}
+
+impl MaskColours {
+    /// The palette in class order, or which key is not a colour.
+    pub fn palette(&self) -> Result<[(MaskClass, [u8; 3]); 3], String> {
+        let get = |k: &str, v: &str| parse_hex(v).ok_or_else(|| format!("colours.{k}: {v:?} is not #RRGGBB"));
+        Ok([
+            (MaskClass::Water, get("water", &self.water)?),
+            (MaskClass::Structure, get("structure", &self.structure)?),
+            (MaskClass::Vessel, get("vessel", &self.vessel)?),
+        ])
+    }
+}
+
+fn classify(palette: &[(MaskClass, [u8; 3]); 3], c: [u8; 3]) -> MaskClass {
+    let d = |k: &[u8; 3]| k.iter().zip(c).map(|(a, b)| (*a as i32 - b as i32).pow(2)).sum::<i32>();
+    palette.iter().min_by_key(|(_, k)| d(k)).map_or(MaskClass::Water, |(class, _)| *class)
+}
+
+/// Pixel centres to NED metres: `ned = origin + col * column_step + row * row_step`, pixel
+/// `(0, 0)` centred at `origin` (as a world file states it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PixelTransform {
+    pub origin: Point2,
+    pub column_step: Point2,
+    pub row_step: Point2,
+}
+
+impl PixelTransform {
+    pub fn north_up(grid: &ImageGrid) -> Self {
+        Self {
+            origin: grid.pixel_center(0.0, 0.0),
+            column_step: Point2::new(0.0, grid.resolution),
+            row_step: Point2::new(-grid.resolution, 0.0),
+        }
+    }
+
+    pub fn pixel_to_ned(&self, col: f64, row: f64) -> Point2 {
+        self.origin + self.column_step.scale(col) + self.row_step.scale(row)
+    }
+
+    /// Continuous pixel coordinates whose rounding indexes the pixel containing `p`.
+    pub fn ned_to_pixel(&self, p: Point2) -> (f64, f64) {
+        let d = p - self.origin;
+        let det = self.column_step.cross(self.row_step);
+        (d.cross(self.row_step) / det, self.column_step.cross(d) / det)
+    }
+
+    /// Metres per pixel (the mean of the two steps).
+    pub fn resolution(&self) -> f64 {
+        0.5 * (self.column_step.norm() + self.row_step.norm())
+    }
+
+    /// Clockwise rotation of the image's up direction from north, degrees.
+    pub fn rotation_deg(&self) -> f64 {
+        let up = self.row_step.scale(-1.0);
+        up.y.atan2(up.x).to_degrees()
+    }
+
+    /// From an ESRI world file (`A D B E C F`: map x = A col + B row + C, y = D col + E row + F,
+    /// in UTM metres of `zone`), through the local tangent plane at the georeference. UTM is
+    /// conformal, so over a harbour the map from the tangent plane is affine to millimetres.
+    pub fn from_world_file(text: &str, zone: u8, north: bool, georef: &Georeference) -> Result<Self, String> {
+        let v: Vec<f64> = text
+            .split_whitespace()
+            .map(|t| t.parse::<f64>().map_err(|_| format!("{t:?} is not a number")))
+            .collect::<Result<_, _>>()?;
+        if v.len() != 6 || v.iter().any(|x| !x.is_finite()) {
+            return Err(format!("a world file has 6 numbers, this one {}", v.len()));
+        }
+        let utm = |p: Point2| {
+            let (lat, lon) = georef.ned_to_geodetic(p);
+            let u = utm_forward(lat, lon, zone, north);
+            Point2::new(u.easting, u.northing)
+        };
+        // d(easting, northing) / d(north, east) at the origin, by central differences over 10 m.
+        let o = utm(Point2::default());
+        let h = 10.0;
+        let dn = (utm(Point2::new(h, 0.0)) - utm(Point2::new(-h, 0.0))).scale(0.5 / h);
+        let de = (utm(Point2::new(0.0, h)) - utm(Point2::new(0.0, -h))).scale(0.5 / h);
+        let det = dn.cross(de);
+        if det.abs() < 1e-9 {
+            return Err("the georeference is degenerate".into());
+        }
+        // NED of a UTM offset: solve [dn de] * ned = offset.
+        let to_ned = |u: Point2| Point2::new(u.cross(de) / det, dn.cross(u) / det);
+        let origin = to_ned(Point2::new(v[4], v[5]) - o);
+        let column_step = to_ned(Point2::new(v[0], v[1]));
+        let row_step = to_ned(Point2::new(v[2], v[3]));
+        if column_step.cross(row_step).abs() < 1e-12 {
+            return Err("its pixel axes are parallel".into());
+        }
+        Ok(Self { origin, column_step, row_step })
+    }
+}
+
+/// The UTM zone a `.prj` names (`UTM zone 18N`, or EPSG 326zz / 327zz).
+fn zone_of_prj(wkt: &str) -> Option<(u8, bool)> {
+    if let Some(i) = wkt.find("UTM zone ") {
+        let rest = &wkt[i + 9..];
+        let digits: String = rest.chars().take_while(|c| c.is_ascii_digit()).collect();
+        let zone: u8 = digits.parse().ok()?;
+        let hemi = rest[digits.len()..].chars().next()?;
+        return (1..=60).contains(&zone).then_some((zone, hemi != 'S'));
+    }
+    let i = wkt.rfind("\"EPSG\",\"")?;
+    let code: u32 = wkt[i + 8..].chars().take_while(|c| c.is_ascii_digit()).collect::<String>().parse().ok()?;
+    match code {
+        32601..=32660 => Some(((code - 32600) as u8, true)),
+        32701..=32760 => Some(((code - 32700) as u8, false)),
+        _ => None,
+    }
+}
+
+/// Side length of a mask tile, pixels.
+pub const TILE: usize = 256;
+
+/// The static-structure mask: a pixel is structure or not. Tiles without structure are not
+/// stored.
+#[derive(Debug, Clone)]
+pub struct OverheadMap {
+    pub georef: Georeference,
+    pub transform: PixelTransform,
+    pub width: usize,
+    pub height: usize,
+    tiles_x: usize,
+    tiles: Vec<Option<Box<[bool]>>>,
+    /// Pixels per class (water, structure, vessel) as painted.
+    pub class_counts: [u64; 3],
+}
+
+/// Builds a map row by row.
+pub struct MaskBuilder {
+    map: OverheadMap,
+    row: usize,
+}
+
+impl MaskBuilder {
+    pub fn new(georef: Georeference, transform: PixelTransform, width: usize, height: usize) -> Self {
+        let (tiles_x, tiles_y) = (width.div_ceil(TILE), height.div_ceil(TILE));
+        let map = OverheadMap {
+            georef,
+            transform,
+            width,
+            height,
+            tiles_x,
+            tiles: vec![None; tiles_x * tiles_y],
+            class_counts: [0; 3],
+        };
+        Self { map, row: 0 }
+    }
+
+    /// The next row's classes, west to east (in image order).
+    pub fn push_row(&mut self, classes: impl Iterator<Item = MaskClass>) {
+        let r = self.row;
+        if r >= self.map.height {
+            return;
+        }
+        for (c, class) in classes.take(self.map.width).enumerate() {
+            let i = match class {
+                MaskClass::Water => 0,
+                MaskClass::Structure => 1,
+                MaskClass::Vessel => 2,
+            };
+            self.map.class_counts[i] += 1;
+            if class == MaskClass::Structure {
+                let t = (r / TILE) * self.map.tiles_x + c / TILE;
+                let tile = self.map.tiles[t].get_or_insert_with(|| vec![false; TILE * TILE].into_boxed_slice());
+                tile[(r % TILE) * TILE + c % TILE] = true;
+            }
+        }
+        self.row += 1;
+    }
+
+    pub fn finish(self) -> OverheadMap {
+        self.map
+    }
+}
+
+impl OverheadMap {
+    /// From an in-memory class mask image (the simulator's), north-up on `grid`.
+    pub fn from_mask_image(mask: &image::RgbImage, grid: &ImageGrid, georef: Georeference) -> Self {
+        let palette = MaskColours::default().palette().expect("default colours parse");
+        let mut b =
+            MaskBuilder::new(georef, PixelTransform::north_up(grid), mask.width() as usize, mask.height() as usize);
+        for row in mask.rows() {
+            b.push_row(row.map(|p| classify(&palette, p.0)));
+        }
+        b.finish()
+    }
+
+    /// Reads a class-mask PNG and its world file (`.pgw` beside it; its `.prj` names the UTM
+    /// zone, otherwise the georeference's zone), a row at a time.
+    pub fn load_png(path: &Path, georef: Georeference, colours: &MaskColours) -> Result<Self, MapError> {
+        let palette = colours.palette().map_err(|m| invalid(path, m))?;
+        let transform = read_world_file(path, &georef)?;
+        let png_err = |e: png::DecodingError| MapError::Png { path: path.into(), message: e.to_string() };
+        let file = std::fs::File::open(path).map_err(|source| MapError::Io { path: path.into(), source })?;
+        let mut decoder = png::Decoder::new(BufReader::new(file));
+        decoder.set_transformations(png::Transformations::normalize_to_color8());
+        let mut reader = decoder.read_info().map_err(png_err)?;
+        let (w, h) = (reader.info().width as usize, reader.info().height as usize);
+        if reader.info().interlaced {
+            return Err(invalid(path, "interlaced PNGs cannot be read row by row; save the mask without interlacing"));
+        }
+        let channels = match reader.output_color_type().0 {
+            png::ColorType::Grayscale => 1,
+            png::ColorType::GrayscaleAlpha => 2,
+            png::ColorType::Rgb => 3,
+            png::ColorType::Rgba => 4,
+            png::ColorType::Indexed => return Err(invalid(path, "palette PNG was not expanded")),
+        };
+        let mut b = MaskBuilder::new(georef, transform, w, h);
+        while let Some(row) = reader.next_row().map_err(png_err)? {
+            let px = row.data().chunks_exact(channels).map(|p| {
+                let rgb = if channels < 3 { [p[0]; 3] } else { [p[0], p[1], p[2]] };
+                classify(&palette, rgb)
+            });
+            b.push_row(px);
+        }
+        let map = b.finish();
+        if map.class_counts[1] == 0 {
+            return Err(invalid(path, "the mask has no structure pixels: nothing to register against"));
+        }
+        Ok(map)
+    }
+
+    /// Whether the pixel under NED point `p` is static structure (outside the map: no).
+    pub fn structure_at(&self, p: Point2) -> bool {
+        let (c, r) = self.transform.ned_to_pixel(p);
+        let (c, r) = (c.round(), r.round());
+        if !(c >= 0.0 && r >= 0.0 && (c as usize) < self.width && (r as usize) < self.height) {
+            return false;
+        }
+        let (c, r) = (c as usize, r as usize);
+        self.tiles[(r / TILE) * self.tiles_x + c / TILE].as_ref().is_some_and(|t| t[(r % TILE) * TILE + c % TILE])
+    }
+
+    /// Whether `p` lies on the map at all.
+    pub fn contains(&self, p: Point2) -> bool {
+        let (c, r) = self.transform.ned_to_pixel(p);
+        c > -0.5 && r > -0.5 && c < self.width as f64 - 0.5 && r < self.height as f64 - 0.5
+    }
+
+    /// Tiles holding structure, of all tiles (what the tiling saves).
+    pub fn stored_tiles(&self) -> (usize, usize) {
+        (self.tiles.iter().filter(|t| t.is_some()).count(), self.tiles.len())
+    }
+
+    /// NED corners of the image, clockwise from the top-left.
+    pub fn corners(&self) -> [Point2; 4] {
+        let (w, h) = (self.width as f64 - 0.5, self.height as f64 - 0.5);
+        [(-0.5, -0.5), (w, -0.5), (w, h), (-0.5, h)].map(|(c, r)| self.transform.pixel_to_ned(c, r))
+    }
+
+    /// A copy of the map moved rigidly by `shift` (NED metres) and turned by `angle` about
+    /// `centre`: what a wrong georeference gives.
+    pub fn moved(&self, shift: Point2, angle: f64, centre: Point2) -> Self {
+        let t = &self.transform;
+        let origin = centre + (t.origin - centre).rotate(angle) + shift;
+        let transform =
+            PixelTransform { origin, column_step: t.column_step.rotate(angle), row_step: t.row_step.rotate(angle) };
+        Self { transform, ..self.clone() }
+    }
+
+    /// A north-up preview of at most `max_side` pixels a side: structure white, else blue.
+    pub fn preview(&self, max_side: u32) -> image::RgbImage {
+        let step = (self.width.max(self.height) as f64 / max_side.max(1) as f64).max(1.0);
+        let (w, h) = ((self.width as f64 / step).ceil() as u32, (self.height as f64 / step).ceil() as u32);
+        image::RgbImage::from_fn(w.max(1), h.max(1), |x, y| {
+            let p = self.transform.pixel_to_ned((x as f64 + 0.5) * step - 0.5, (y as f64 + 0.5) * step - 0.5);
+            image::Rgb(if self.structure_at(p) { MaskClass::Structure.rgb() } else { MaskClass::Water.rgb() })
+        })
+    }
+}
+
+fn read_world_file(png: &Path, georef: &Georeference) -> Result<PixelTransform, MapError> {
+    let candidates = ["pgw", "pngw", "wld"].map(|e| png.with_extension(e));
+    let Some(pgw) = candidates.iter().find(|p| p.exists()) else {
+        return Err(invalid(png, "no world file beside it (.pgw, .pngw or .wld): the image is not georeferenced"));
+    };
+    let text = std::fs::read_to_string(pgw).map_err(|source| MapError::Io { path: pgw.clone(), source })?;
+    let prj = png.with_extension("prj");
+    let (zone, north) = match std::fs::read_to_string(&prj) {
+        Ok(wkt) => zone_of_prj(&wkt).ok_or_else(|| invalid(&prj, "names no UTM zone (only UTM/WGS 84 is read)"))?,
+        Err(_) => (utm_zone(georef.longitude_deg), georef.latitude_deg >= 0.0),
+    };
+    PixelTransform::from_world_file(&text, zone, north, georef).map_err(|m| invalid(pgw, m))
+}
+
+/// Where the map and the dive's initial fix are: the standalone map file of `oislam slam --map`
+/// and the `[map]` section of the companion configuration. Paths are relative to the file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MapConfig {
+    pub georef: Georeference,
+    /// The georeferenced overhead image (PNG with a world file), for pictures and the network.
+    #[serde(default)]
+    pub overhead_image: Option<String>,
+    /// Its class mask (PNG with a world file): what registration uses.
+    #[serde(default)]
+    pub overhead_mask: Option<String>,
+    #[serde(default)]
+    pub colours: MaskColours,
+    /// Where the dive starts, NED metres from the georeference, and the heading in degrees.
+    pub initial_north_m: f64,
+    pub initial_east_m: f64,
+    pub initial_heading_deg: f64,
+    /// How well the initial fix is known (1 sigma).
+    #[serde(default = "one")]
+    pub initial_sigma_m: f64,
+    #[serde(default = "one")]
+    pub initial_sigma_deg: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+impl MapConfig {
+    /// A standalone map file; its paths are made relative to the working directory.
+    pub fn load(path: &Path) -> Result<Self, MapError> {
+        let text = std::fs::read_to_string(path).map_err(|source| MapError::Io { path: path.into(), source })?;
+        let mut c: MapConfig = toml::from_str(&text).map_err(|e| invalid(path, e.to_string()))?;
+        c.resolve_paths(path.parent().unwrap_or(Path::new(".")));
+        let problems = c.problems();
+        if !problems.is_empty() {
+            return Err(invalid(path, problems.join("; ")));
+        }
+        Ok(c)
+    }
+
+    pub fn resolve_paths(&mut self, base: &Path) {
+        for p in [&mut self.overhead_image, &mut self.overhead_mask].into_iter().flatten() {
+            if Path::new(p.as_str()).is_relative() {
+                *p = base.join(&*p).display().to_string();
+            }
+        }
+    }
+
+    /// Every impossible value, naming its key.
+    pub fn problems(&self) -> Vec<String> {
+        let mut p = Vec::new();
+        if !self.georef.is_valid() {
+            p.push("georef: latitude must be within +-84 deg, longitude within +-180".into());
+        }
+        for (k, v) in [
+            ("initial_north_m", self.initial_north_m),
+            ("initial_east_m", self.initial_east_m),
+            ("initial_heading_deg", self.initial_heading_deg),
+        ] {
+            if !v.is_finite() {
+                p.push(format!("{k}: {v} is not a number"));
+            }
+        }
+        for (k, v) in [("initial_sigma_m", self.initial_sigma_m), ("initial_sigma_deg", self.initial_sigma_deg)] {
+            if !(v.is_finite() && v > 0.0) {
+                p.push(format!("{k}: {v} must be a positive number"));
+            }
+        }
+        if let Err(m) = self.colours.palette() {
+            p.push(m);
+        }
+        p
+    }
+
+    /// The dive's start as the first keyframe's prior.
+    pub fn initial_fix(&self) -> crate::slam::driver::InitialFix {
+        crate::slam::driver::InitialFix {
+            north_m: self.initial_north_m,
+            east_m: self.initial_east_m,
+            heading_rad: self.initial_heading_deg.to_radians(),
+            sigmas: [self.initial_sigma_m, self.initial_sigma_m, self.initial_sigma_deg.to_radians()],
+        }
+    }
+
+    /// The structure mask, checked against the overhead image when both are given.
+    pub fn load_mask(&self) -> Result<Option<OverheadMap>, MapError> {
+        let Some(mask) = &self.overhead_mask else { return Ok(None) };
+        let mask_path = Path::new(mask);
+        let map = OverheadMap::load_png(mask_path, self.georef, &self.colours)?;
+        if let Some(img) = &self.overhead_image {
+            let img_path = Path::new(img);
+            let (w, h) = image::image_dimensions(img_path)
+                .map_err(|e| MapError::Png { path: img_path.into(), message: e.to_string() })?;
+            if (w as usize, h as usize) != (map.width, map.height) {
+                return Err(invalid(
+                    mask_path,
+                    format!("is {}x{} pixels but its image {} is {w}x{h}", map.width, map.height, img_path.display()),
+                ));
+            }
+            let image_transform = read_world_file(img_path, &self.georef)?;
+            let off = image_transform.origin.distance(map.transform.origin);
+            let steps = (image_transform.column_step - map.transform.column_step).norm()
+                + (image_transform.row_step - map.transform.row_step).norm();
+            if off > 0.5 * map.transform.resolution() || steps > 1e-3 * map.transform.resolution() {
+                return Err(invalid(
+                    mask_path,
+                    format!(
+                        "its georeference disagrees with its image {} (origins {off:.2} m apart)",
+                        img_path.display()
+                    ),
+                ));
+            }
+        }
+        Ok(Some(map))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::overhead::write_georeference_files;
+
+    fn georef() -> Georeference {
+        Georeference { latitude_deg: 40.746, longitude_deg: -74.0255, x_axis_heading_deg: 75.0 }
+    }
+
+    #[test]
+    fn world_file_round_trip_puts_pixels_where_they_were() {
+        let grid = ImageGrid::covering(Point2::new(-60.0, -80.0), Point2::new(140.0, 190.0), 0.1);
+        let dir = std::env::temp_dir().join(format!("oislam-map-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let png = dir.join("m.png");
+        write_georeference_files(&png, &grid, &georef()).unwrap();
+        let t = read_world_file(&png, &georef()).unwrap();
+        for (c, r) in [(0.0, 0.0), (1234.0, 987.0), (2699.0, 1999.0)] {
+            let d = t.pixel_to_ned(c, r).distance(grid.pixel_center(c, r));
+            assert!(d < 0.01, "pixel {c},{r} is {d} m off");
+            let (cc, rr) = t.ned_to_pixel(grid.pixel_center(c, r));
+            assert!((cc - c).abs() < 0.1 && (rr - r).abs() < 0.1);
+        }
+        assert!(t.rotation_deg().abs() < 1.0, "north-up: {}", t.rotation_deg());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn tiles_hold_only_structure_and_lookups_find_it() {
+        let grid = ImageGrid::covering(Point2::new(0.0, 0.0), Point2::new(100.0, 100.0), 0.1);
+        let mut mask = image::RgbImage::from_pixel(grid.width, grid.height, image::Rgb([0, 0, 255]));
+        for y in 100..120 {
+            for x in 300..900 {
+                mask.put_pixel(x, y, image::Rgb([250, 250, 250]));
+            }
+        }
+        let map = OverheadMap::from_mask_image(&mask, &grid, georef());
+        assert_eq!(map.class_counts[1], 20 * 600);
+        let (stored, all) = map.stored_tiles();
+        assert!(stored <= 4 && all == 16, "{stored} of {all}");
+        assert!(map.structure_at(grid.pixel_center(500.0, 110.0)));
+        assert!(!map.structure_at(grid.pixel_center(500.0, 130.0)));
+        assert!(!map.structure_at(Point2::new(-50.0, 0.0)));
+        let moved = map.moved(Point2::new(0.0, 10.0), 0.0, Point2::default());
+        assert!(moved.structure_at(grid.pixel_center(500.0, 110.0) + Point2::new(0.0, 10.0)));
+    }
+
+    #[test]
+    fn prj_zones() {
+        assert_eq!(zone_of_prj("PROJCS[\"WGS 84 / UTM zone 18N\",..."), Some((18, true)));
+        assert_eq!(zone_of_prj("PROJCS[\"x\",AUTHORITY[\"EPSG\",\"32733\"]]"), Some((33, false)));
+        assert_eq!(zone_of_prj("GEOGCS[\"WGS 84\"]"), None);
+    }
+}
