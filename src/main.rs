@@ -6,6 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use oislam::companion::config::CompanionConfig;
 use oislam::eval::metrics::{Trajectory, evaluate};
 use oislam::eval::pictures::{Track, overlay_picture, ping_fan_picture, ping_polar_picture, save_png, world_picture};
+use oislam::geometry::Point2;
 use oislam::overhead::{MapConfig, OverheadMap};
 use oislam::record::import::{import_oculus_dump, import_tlog};
 use oislam::record::{RecordReader, RecordWriter, Stream};
@@ -34,6 +35,11 @@ enum Command {
     Demo {
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
+        /// The 2.7 km long-distance mission (ten laps of `val-loop`) instead of the fly-throughs.
+        #[arg(long)]
+        long: bool,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
     },
     /// Simulate a mission and write its recording and ground truth.
     Sim {
@@ -124,6 +130,11 @@ enum Command {
         #[command(subcommand)]
         source: ImportSource,
     },
+    /// Overhead maps (`oislam slam --map`, the `[map]` of the companion configuration).
+    Map {
+        #[command(subcommand)]
+        command: MapCommand,
+    },
     /// The companion configuration (`oislam run --config`).
     Config {
         #[command(subcommand)]
@@ -147,6 +158,17 @@ enum ImportSource {
         rate_hz: f64,
         #[arg(long)]
         out: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum MapCommand {
+    /// Load a map file and its mask, print what they hold and write a preview PNG.
+    Check {
+        file: PathBuf,
+        /// Where the preview goes (default: beside the map file, `<name>-preview.png`).
+        #[arg(long)]
+        preview: Option<PathBuf>,
     },
 }
 
@@ -192,7 +214,7 @@ fn main() -> std::process::ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Demo { out } => demo(&out),
+        Command::Demo { out, long, seed } => demo(&out, long, seed),
         Command::Sim { world, trajectory, seed, config, image_resolution, out } => {
             simulate(&world, &trajectory, seed, config.as_deref(), image_resolution, &out)
         }
@@ -225,6 +247,7 @@ fn run(cli: Cli) -> Result<()> {
             let interval_ns = (1e9 / sonar_rate_hz) as u64;
             replay(&recording, sonar_dump.as_deref(), interval_ns, config.as_deref(), &out)
         }
+        Command::Map { command: MapCommand::Check { file, preview } } => map_check(&file, preview),
         Command::Config { command: ConfigCommand::Check { file } } => {
             let c = CompanionConfig::load(&file)?;
             println!(
@@ -247,41 +270,132 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
-/// The main job on the built-in default: simulate, run dead reckoning and the baseline SLAM,
-/// print the paper's table and draw the overlay.
-fn demo(out: &Path) -> Result<()> {
-    let (world_name, trajectory) = ("val-marina", "fly-through-lr");
-    simulate(world_name, trajectory, 0, None, 0.1, out)?;
+/// The main job on the built-in default: simulate the two fly-throughs of `val-marina` (or the
+/// long-distance mission), run the proposed method (overhead-image factors) and the baseline
+/// (the same SLAM without them, anchored at the same initial fix) on the same recordings,
+/// print the paper's Table I and draw each mission's overlay.
+fn demo(out: &Path, long: bool, seed: u64) -> Result<()> {
+    let missions: &[(&str, &str)] = if long {
+        &[("val-loop", "long-distance")]
+    } else {
+        &[("val-marina", "fly-through-lr"), ("val-marina", "fly-through-rl")]
+    };
     let config = SlamConfig::default();
-    let recording = out.join("mission.oisrec");
-    let (run, rep) = run_slam(&recording, config.clone(), None)?;
-    print_metrics(&rep);
-    let slam_out = out.join("slam");
-    write_outputs(&run, &config, &rep, &slam_out).with_context(|| format!("writing {}", slam_out.display()))?;
-    let world = resolve_world(world_name)?;
-    let keyframes = run.keyframe_trajectory();
-    let dr = run.dead_reckoning_at_keyframes();
-    let links: Vec<(usize, usize)> = run
-        .slam
-        .links
-        .iter()
-        .filter_map(|l| if let Link::Loop { from, to } = l { Some((*from, *to)) } else { None })
-        .collect();
-    let img = overlay_picture(
-        &world,
-        0.2,
-        &run.truth,
-        &keyframes,
-        &[Track { trajectory: &dr, colour: [255, 60, 60] }, Track { trajectory: &keyframes, colour: [255, 220, 0] }],
-        &run.slam.map_points(),
-        &links,
-    );
-    save_png(&img, &out.join("overlay.png"))?;
-    std::fs::copy(slam_out.join("report.json"), out.join("report.json"))?;
+    let mut rows = Vec::new();
+    for (world_name, trajectory) in missions {
+        let dir = out.join(trajectory);
+        simulate(world_name, trajectory, seed, None, 0.1, &dir)?;
+        let map = load_map(&dir.join("map.toml"))?;
+        let recording = dir.join("mission.oisrec");
+        let mut reports = Vec::new();
+        for (name, oi) in [("proposed", true), ("baseline", false)] {
+            let (run, rep) = run_slam(&recording, config.clone(), Some(map_aiding(&map, oi)))?;
+            let slam_out = dir.join(name);
+            write_outputs(&run, &config, &rep, &slam_out).with_context(|| format!("writing {}", slam_out.display()))?;
+            std::fs::write(dir.join(format!("{name}.tum")), run.keyframe_trajectory().to_tum(0.0))?;
+            reports.push((run, rep));
+        }
+        let world = resolve_world(world_name)?;
+        let (proposed, baseline) = (&reports[0].0, &reports[1].0);
+        let (kp, kb) = (proposed.keyframe_trajectory(), baseline.keyframe_trajectory());
+        let mut lines: Vec<_> = proposed
+            .slam
+            .global
+            .accepted
+            .iter()
+            .map(|m| (m.pose.translation(), proposed.slam.values.at(m.key).translation(), [255, 0, 255]))
+            .collect();
+        lines.extend(proposed.slam.links.iter().filter_map(|l| match l {
+            Link::Loop { from, to } => {
+                Some((kp.poses[*from].translation(), kp.poses[*to].translation(), [255, 140, 0]))
+            }
+            _ => None,
+        }));
+        let tracks =
+            [Track { trajectory: &kb, colour: [255, 60, 60] }, Track { trajectory: &kp, colour: [255, 220, 0] }];
+        let img = overlay_picture(&world, 0.2, &proposed.truth, &tracks, &proposed.slam.map_points(), &lines);
+        save_png(&img, &dir.join("overlay.png"))?;
+        rows.push((trajectory.to_string(), reports.into_iter().map(|(_, r)| r).collect::<Vec<_>>()));
+    }
+    println!();
     println!(
-        "wrote overlay.png (green truth, red dead reckoning, yellow SLAM, cyan map, magenta loop closures) and report.json in {}",
+        "{:<16} {:<9} {:>9} {:>9} {:>10} {:>10} {:>12}",
+        "mission", "method", "MAE m", "RMSE m", "MAE deg", "RMSE deg", "map MAE m"
+    );
+    for (mission, reps) in &rows {
+        for (name, r) in ["proposed", "baseline"].iter().zip(reps) {
+            let (Some(m), Some(a)) = (&r.slam_metrics, &r.slam_absolute_metrics) else { continue };
+            println!(
+                "{mission:<16} {name:<9} {:>9.3} {:>9.3} {:>10.2} {:>10.2} {:>12.3}",
+                m.position_mae_m, m.position_rmse_m, m.yaw_mae_deg, m.yaw_rmse_deg, a.position_mae_m
+            );
+        }
+    }
+    println!(
+        "errors relative to the first keyframe (the paper's Table I) and in the map frame; in each mission folder: \
+         proposed.tum, baseline.tum, ground_truth.tum, overlay.png (green truth, yellow proposed, red baseline, \
+         cyan sonar map, magenta overhead-image factors from the measured pose to the estimate, orange loop closures, \
+         white bar 10 m) under {}",
         out.display()
     );
+    Ok(())
+}
+
+fn map_check(file: &Path, preview: Option<PathBuf>) -> Result<()> {
+    let map = load_map(file)?;
+    let (c, m) = (&map.config, &map.mask);
+    let corners = m.corners();
+    let (lo, hi) = corners.iter().fold(
+        (Point2::new(f64::INFINITY, f64::INFINITY), Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY)),
+        |(a, b), p| (Point2::new(a.x.min(p.x), a.y.min(p.y)), Point2::new(b.x.max(p.x), b.y.max(p.y))),
+    );
+    let total = m.class_counts.iter().sum::<u64>().max(1) as f64;
+    let share = |i: usize| 100.0 * m.class_counts[i] as f64 / total;
+    let (stored, tiles) = m.stored_tiles();
+    let g = &c.georef;
+    println!("{}: ok", file.display());
+    println!(
+        "  mask {} ({} x {} px, {:.3} m/px, rotated {:.2} deg from north-up)",
+        c.overhead_mask.as_deref().unwrap_or("-"),
+        m.width,
+        m.height,
+        m.transform.resolution(),
+        m.transform.rotation_deg()
+    );
+    println!(
+        "  extent north {:.1}..{:.1} m, east {:.1}..{:.1} m from the georeference ({:.0} x {:.0} m)",
+        lo.x,
+        hi.x,
+        lo.y,
+        hi.y,
+        hi.x - lo.x,
+        hi.y - lo.y
+    );
+    println!(
+        "  georeference {:.6}, {:.6} (UTM zone {}{})",
+        g.latitude_deg,
+        g.longitude_deg,
+        oislam::overhead::utm_zone(g.longitude_deg),
+        if g.latitude_deg >= 0.0 { 'N' } else { 'S' }
+    );
+    println!(
+        "  classes: water {:.1} %, structure {:.1} %, vessel {:.1} % (vessels are not used: they move)",
+        share(0),
+        share(1),
+        share(2)
+    );
+    println!("  {stored} of {tiles} tiles of {} px hold structure", oislam::overhead::map::TILE);
+    println!(
+        "  initial fix north {:.2} m, east {:.2} m, heading {:.1} deg (sigma {} m, {} deg)",
+        c.initial_north_m, c.initial_east_m, c.initial_heading_deg, c.initial_sigma_m, c.initial_sigma_deg
+    );
+    let fix = Point2::new(c.initial_north_m, c.initial_east_m);
+    if !m.contains(fix) {
+        println!("  warning: the initial fix lies outside the mask");
+    }
+    let preview = preview.unwrap_or_else(|| file.with_file_name(format!("{}-preview.png", file_stem(file))));
+    save_png(&m.preview(1024), &preview)?;
+    println!("wrote {}", preview.display());
     Ok(())
 }
 

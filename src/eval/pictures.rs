@@ -106,17 +106,15 @@ pub struct Track<'a> {
 }
 
 /// The paper's Fig. 6: the overhead image with the ground truth and estimated trajectories,
-/// the sonar map and the loop-closure factors. Estimates live in the SLAM frame; they are
-/// anchored at the first keyframe's true pose (what the metrics do as well). Pose pairs in
-/// `links` are keyframe indices into `keyframes`.
+/// the sonar map, factor lines (loop closures, overhead-image factors) and a 10 m scale bar
+/// (bottom left, white). Everything is in the map frame (NED metres from the georeference).
 pub fn overlay_picture(
     world: &World,
     resolution_m: f64,
     truth: &crate::eval::metrics::Trajectory,
-    keyframes: &crate::eval::metrics::Trajectory,
     tracks: &[Track],
     map: &[Point2],
-    links: &[(usize, usize)],
+    lines: &[(Point2, Point2, [u8; 3])],
 ) -> RgbImage {
     let camera = CameraModel { resolution_m, texture: false, ..CameraModel::default() };
     let ov = render_overhead(world, &camera);
@@ -124,24 +122,13 @@ pub fn overlay_picture(
     for p in img.pixels_mut() {
         *p = Rgb(p.0.map(|c| (c as f64 * 0.55) as u8));
     }
-    let anchor = |tr: &crate::eval::metrics::Trajectory| -> Option<crate::geometry::Pose2> {
-        let (t0, e0) = (*tr.stamps.first()?, *tr.poses.first()?);
-        Some(truth.at(t0)?.compose(&e0.inverse()))
-    };
     let px = |ned: Point2| ov.grid.ned_to_pixel(ned);
-    let Some(kf_anchor) = anchor(keyframes) else { return img };
     for p in map {
-        draw_dot(&mut img, px(kf_anchor.transform_point(*p)), 0, [90, 220, 255]);
+        draw_dot(&mut img, px(*p), 0, [90, 220, 255]);
     }
-    for &(a, b) in links {
-        if let (Some(pa), Some(pb)) = (keyframes.poses.get(a), keyframes.poses.get(b)) {
-            draw_line(
-                &mut img,
-                px(kf_anchor.compose(pa).translation()),
-                px(kf_anchor.compose(pb).translation()),
-                [255, 0, 255],
-            );
-        }
+    for (a, b, colour) in lines {
+        draw_line(&mut img, px(*a), px(*b), *colour);
+        draw_dot(&mut img, px(*a), 1, *colour);
     }
     let polyline = |img: &mut RgbImage, pts: Vec<Point2>, colour: [u8; 3]| {
         for w in pts.windows(2) {
@@ -150,9 +137,15 @@ pub fn overlay_picture(
     };
     polyline(&mut img, truth.poses.iter().map(|p| p.translation()).collect(), [60, 255, 60]);
     for t in tracks {
-        if let Some(a) = anchor(t.trajectory) {
-            polyline(&mut img, t.trajectory.poses.iter().map(|p| a.compose(p).translation()).collect(), t.colour);
-        }
+        polyline(&mut img, t.trajectory.poses.iter().map(|p| p.translation()).collect(), t.colour);
+    }
+    let (h, bar) = (img.height() as f64, 10.0 / resolution_m);
+    for dy in 0..3 {
+        let y = h - 12.0 - dy as f64;
+        draw_line(&mut img, (10.0, y), (10.0 + bar, y), [255, 255, 255]);
+    }
+    for x in [10.0, 10.0 + bar] {
+        draw_line(&mut img, (x, h - 18.0), (x, h - 8.0), [255, 255, 255]);
     }
     img
 }

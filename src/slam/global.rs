@@ -24,6 +24,9 @@ pub struct GlobalFactorConfig {
     pub min_consistent: usize,
     /// Odometry uncertainty per keyframe between two measurements (sigmas), for their check.
     pub odometry_sigmas: [f64; 3],
+    /// Largest heading disagreement with the estimate, degrees. The estimate's heading rests on
+    /// the compass (about 1 deg): a measurement further off comes from a map that is turned.
+    pub max_heading_disagreement_deg: f64,
     pub kernel: RobustKernel,
 }
 
@@ -35,6 +38,7 @@ impl Default for GlobalFactorConfig {
             window_keyframes: 20,
             min_consistent: 3,
             odometry_sigmas: [0.1, 0.1, 0.005],
+            max_heading_disagreement_deg: 3.0,
             kernel: RobustKernel::Cauchy { k: 1.0 },
         }
     }
@@ -93,7 +97,12 @@ impl GlobalFactors {
             self.reject("no marginal");
             return false;
         };
-        if mahalanobis2(&values.at(m.key).local(&m.pose), &(marginal + m.covariance)) > c.gate_chi2 {
+        let e = values.at(m.key).local(&m.pose);
+        if e[2].abs() > c.max_heading_disagreement_deg.to_radians() {
+            self.reject("heading disagrees");
+            return false;
+        }
+        if mahalanobis2(&e, &(marginal + m.covariance)) > c.gate_chi2 {
             self.reject("outside the gate");
             return false;
         }

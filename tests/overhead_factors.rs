@@ -1,0 +1,128 @@
+//! Overhead-image factors on a simulated fly-through of val-marina: with the right map they
+//! bring the map-frame error well below the baseline's; with a wrong map (shifted, rotated,
+//! another harbour's, one with a pier missing) they are rejected and the result is no worse than
+//! the baseline's. The baseline is the same SLAM anchored at the same perturbed initial fix.
+
+use oislam::eval::metrics::{AbsoluteMetrics, evaluate_absolute};
+use oislam::geometry::Point2;
+use oislam::overhead::{MapConfig, OverheadMap};
+use oislam::sim::export::write_simulation;
+use oislam::sim::overhead::{CameraModel, render_overhead};
+use oislam::sim::{MissionConfig, World, builtin_world, resolve_trajectory};
+use oislam::slam::driver::{NoClock, SlamConfig};
+use oislam::slam::offline::{MapAiding, OfflineRun, run_recording};
+use std::path::PathBuf;
+use std::sync::{Arc, OnceLock};
+
+struct Mission {
+    dir: PathBuf,
+    map: MapConfig,
+    mask: Arc<OverheadMap>,
+    baseline: AbsoluteMetrics,
+}
+
+fn world() -> World {
+    builtin_world("val-marina").unwrap()
+}
+
+/// fly-through-lr, seed 1, simulated once for every test of this file.
+fn mission() -> &'static Mission {
+    static M: OnceLock<Mission> = OnceLock::new();
+    M.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("oislam-oi-{}", std::process::id()));
+        let world = world();
+        let trajectory = resolve_trajectory("fly-through-lr", &world, 1).unwrap();
+        let config = MissionConfig { seed: 1, ..MissionConfig::default() };
+        write_simulation(&world, &trajectory, &config, &CameraModel { seed: 1, ..Default::default() }, &dir, |_| {})
+            .unwrap();
+        let map = MapConfig::load(&dir.join("map.toml")).unwrap();
+        let mask = Arc::new(map.load_mask().unwrap().unwrap());
+        let mut m = Mission { dir, map, mask, baseline: AbsoluteMetrics::default() };
+        m.baseline = absolute(&run(&m, None));
+        m
+    })
+}
+
+fn run(m: &Mission, mask: Option<Arc<OverheadMap>>) -> OfflineRun {
+    let aiding = MapAiding { fix: m.map.initial_fix(), map: mask, clock: Box::new(NoClock) };
+    run_recording(&m.dir.join("mission.oisrec"), SlamConfig::default(), Some(aiding), Box::new(NoClock), |_| {})
+        .unwrap()
+}
+
+fn absolute(run: &OfflineRun) -> AbsoluteMetrics {
+    evaluate_absolute(&run.keyframe_trajectory(), &run.truth).unwrap()
+}
+
+/// A mask rendered from `world` but placed on the grid of val-marina's (what a wrong file gives).
+fn mask_of(world: &World, m: &Mission) -> Arc<OverheadMap> {
+    let ov = render_overhead(world, &CameraModel::default());
+    Arc::new(OverheadMap::from_mask_image(&ov.mask, &ov.grid, m.map.georef))
+}
+
+fn check_no_worse(name: &str, run: &OfflineRun, m: &Mission, bound: f64) {
+    let a = absolute(run);
+    let g = &run.slam.global.stats;
+    eprintln!(
+        "{name}: map-frame MAE {:.3} m (baseline {:.3} m); OI accepted {}, rejected {:?}, registrations {:?}",
+        a.position_mae_m,
+        m.baseline.position_mae_m,
+        g.accepted,
+        g.rejected,
+        run.overhead.as_ref().map(|o| &o.rejected)
+    );
+    assert!(
+        a.position_mae_m <= m.baseline.position_mae_m * bound,
+        "{name}: {:.3} m against the baseline's {:.3} m",
+        a.position_mae_m,
+        m.baseline.position_mae_m
+    );
+}
+
+#[test]
+fn the_right_map_brings_the_map_frame_error_well_below_the_baseline() {
+    let m = mission();
+    let r = run(m, Some(m.mask.clone()));
+    let a = absolute(&r);
+    let g = &r.slam.global.stats;
+    eprintln!(
+        "right map: map-frame MAE {:.3} m, baseline {:.3} m; OI accepted {} of {} received",
+        a.position_mae_m, m.baseline.position_mae_m, g.accepted, g.received
+    );
+    assert!(g.accepted >= 5, "{g:?}");
+    assert!(a.position_mae_m <= 0.6 * m.baseline.position_mae_m, "{a:?} vs {:?}", m.baseline);
+    // The same recording and map give the same bytes, whatever the aiding thread's timing.
+    let again = run(m, Some(m.mask.clone()));
+    assert_eq!(again.keyframe_trajectory().to_tum(0.0), r.keyframe_trajectory().to_tum(0.0));
+}
+
+#[test]
+fn a_map_shifted_by_10_m_is_rejected() {
+    let m = mission();
+    let shifted = Arc::new(m.mask.moved(Point2::new(7.0, 7.0), 0.0, Point2::default()));
+    check_no_worse("shifted 10 m", &run(m, Some(shifted)), m, 1.05);
+}
+
+#[test]
+fn a_map_rotated_by_5_deg_is_rejected() {
+    let m = mission();
+    let corners = m.mask.corners();
+    let centre = corners.iter().fold(Point2::default(), |a, c| a + *c).scale(0.25);
+    let rotated = Arc::new(m.mask.moved(Point2::default(), 5f64.to_radians(), centre));
+    check_no_worse("rotated 5 deg", &run(m, Some(rotated)), m, 1.05);
+}
+
+#[test]
+fn another_harbours_mask_is_rejected() {
+    let m = mission();
+    let other = mask_of(&builtin_world("train-marina").unwrap(), m);
+    check_no_worse("another harbour", &run(m, Some(other)), m, 1.05);
+}
+
+#[test]
+fn a_map_with_a_pier_missing_stays_within_the_baseline() {
+    let m = mission();
+    let mut w = world();
+    w.objects.retain(|o| !(o.id == "pier-1" || o.id.starts_with("pier-1-")));
+    let outdated = mask_of(&w, m);
+    check_no_worse("pier-1 missing", &run(m, Some(outdated)), m, 1.0);
+}
