@@ -90,3 +90,39 @@ fn replay_gives_what_slam_gives_and_reads_tlogs_with_sonar_dumps() {
     assert!(!out.status.success() && err.contains("junk.bin") && err.contains("neither"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn replay_with_the_configured_map_gives_what_slam_with_the_map_gives() {
+    let dir = std::env::temp_dir().join(format!("oislam-replay-map-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let arrivals = mission();
+    let rec = dir.join("mission.oisrec");
+    let mut w =
+        RecordWriter::new(std::io::BufWriter::new(std::fs::File::create(&rec).unwrap()), "m", 0, Default::default())
+            .unwrap();
+    let mut start = None;
+    for a in &arrivals {
+        w.write(a.stream, a.t_ns, &a.bytes).unwrap();
+        if a.stream == Stream::GroundTruth {
+            start = start.or(oislam::record::GroundTruth::decode(&a.bytes));
+        }
+    }
+    drop(w);
+    let world = builtin_world("val-marina").unwrap();
+    let camera = oislam::sim::overhead::CameraModel::default();
+    let map = oislam::sim::export::write_overhead_map(&world, &camera, start.unwrap(), 3, &dir).unwrap();
+    let map_text = toml::to_string(&map).unwrap();
+    std::fs::write(dir.join("map.toml"), &map_text).unwrap();
+    let config =
+        format!("[map]\n{}", map_text.replace("[georef]", "[map.georef]").replace("[colours]", "[map.colours]"));
+    std::fs::write(dir.join("companion.toml"), config).unwrap();
+    let r = |p: &Path| p.to_str().unwrap().to_string();
+    let (slam, replay) = (dir.join("slam"), dir.join("replay"));
+    let text = oislam(&["slam", &r(&rec), "--map", &r(&dir.join("map.toml")), "--out", &r(&slam)]);
+    assert!(text.contains("overhead-image factors"), "{text}");
+    oislam(&["replay", &r(&rec), "--config", &r(&dir.join("companion.toml")), "--out", &r(&replay)]);
+    same(&slam, &replay, &["keyframes.tum", "map.csv", "graph.g2o", "overhead_factors.csv"]);
+    let factors = std::fs::read_to_string(slam.join("overhead_factors.csv")).unwrap();
+    assert!(factors.lines().count() > 5, "{factors}");
+    std::fs::remove_dir_all(&dir).ok();
+}
