@@ -114,14 +114,20 @@ pub struct Metrics {
     pub final_position_error_m: f64,
 }
 
-/// The paper's metrics of `estimate` against `truth`, both made relative to their first
-/// matched pose; each estimate is matched to the truth interpolated at its time.
-pub fn evaluate(estimate: &Trajectory, truth: &Trajectory) -> Result<Metrics, MetricsError> {
+/// Each estimate with the truth interpolated at its time.
+fn matched_pairs(estimate: &Trajectory, truth: &Trajectory) -> Result<Vec<(Pose2, Pose2)>, MetricsError> {
     let pairs: Vec<(Pose2, Pose2)> =
         estimate.stamps.iter().zip(&estimate.poses).filter_map(|(t, e)| truth.at(*t).map(|g| (*e, g))).collect();
     if pairs.is_empty() {
         return Err(MetricsError::NoOverlap { est_span: estimate.span(), truth_span: truth.span() });
     }
+    Ok(pairs)
+}
+
+/// The paper's metrics of `estimate` against `truth`, both made relative to their first
+/// matched pose; each estimate is matched to the truth interpolated at its time.
+pub fn evaluate(estimate: &Trajectory, truth: &Trajectory) -> Result<Metrics, MetricsError> {
+    let pairs = matched_pairs(estimate, truth)?;
     let (e0, g0) = pairs[0];
     let rel: Vec<(Pose2, Pose2)> = pairs.iter().map(|(e, g)| (e0.between(e), g0.between(g))).collect();
     let n = rel.len() as f64;
@@ -165,11 +171,7 @@ pub struct AbsoluteMetrics {
 }
 
 pub fn evaluate_absolute(estimate: &Trajectory, truth: &Trajectory) -> Result<AbsoluteMetrics, MetricsError> {
-    let pairs: Vec<(Pose2, Pose2)> =
-        estimate.stamps.iter().zip(&estimate.poses).filter_map(|(t, e)| truth.at(*t).map(|g| (*e, g))).collect();
-    if pairs.is_empty() {
-        return Err(MetricsError::NoOverlap { est_span: estimate.span(), truth_span: truth.span() });
-    }
+    let pairs = matched_pairs(estimate, truth)?;
     let n = pairs.len() as f64;
     let pos: Vec<f64> = pairs.iter().map(|(e, g)| e.translation().distance(g.translation())).collect();
     Ok(AbsoluteMetrics {
