@@ -113,3 +113,38 @@ fn a_corrupted_stream_resynchronises_and_loses_only_the_damaged_ping() {
     assert!(errors >= 1);
     assert!(good.contains(&415_325), "{good:?}");
 }
+
+/// Every ping of every real capture renders both pictures, and every path from range and
+/// bearing to a cell stays inside the image (a real 703-row ping once asked for row 703).
+#[test]
+fn every_real_ping_renders_both_pictures_and_runs_the_front_end() {
+    use oislam::eval::pictures::{ping_fan_picture, ping_polar_picture};
+    use oislam::slam::cfar::{Cfar, CfarConfig};
+    use oislam::slam::projection::{ProjectionConfig, Projector};
+    let Some(dir) = common::shared_data("oculus") else { return };
+    let mut pings = 0;
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "raw") {
+            continue;
+        }
+        for fr in frames(&std::fs::read(&path).unwrap()) {
+            let Ok(ping) = SimplePing::decode(&fr) else { continue };
+            let img = PolarImage::from(&ping);
+            assert!(img.is_well_formed(), "{}", path.display());
+            let polar = ping_polar_picture(&img);
+            assert_eq!((polar.width(), polar.height()), (img.n_beams as u32, img.n_ranges as u32));
+            for width in [64, 255, 256, 640, 1001] {
+                let fan = ping_fan_picture(&img, width);
+                assert_eq!(fan.width(), width);
+                assert!(fan.pixels().any(|p| p.0 != [0, 0, 0]), "{}: an empty fan", path.display());
+            }
+            let detections = Cfar::new(CfarConfig::default()).detect(&img);
+            assert!(detections.iter().all(|&(r, b)| r < img.n_ranges && b < img.n_beams));
+            let points = Projector::new(ProjectionConfig::default()).points(&img, &detections);
+            assert!(points.iter().all(|p| p.norm() <= img.max_range() + 1.0));
+            pings += 1;
+        }
+    }
+    assert!(pings >= 4, "the captures hold four pings, decoded {pings}");
+}

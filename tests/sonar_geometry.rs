@@ -147,3 +147,77 @@ fn the_seafloor_appears_beyond_where_the_vertical_beam_reaches_it() {
     let far = mean(&img, 18.0, 26.0, -30.0, 30.0);
     assert!(far > 2.0 * near, "near {near} far {far}");
 }
+
+mod any_ping_shape {
+    //! Every path from (range, bearing) to a cell, for pings of any shape a sonar (or a damaged
+    //! recording) might send: the pictures, CFAR, projection and the candidate image's carving.
+    use oislam::eval::pictures::{ping_fan_picture, ping_polar_picture};
+    use oislam::geometry::{Point2, Pose2};
+    use oislam::overhead::Georeference;
+    use oislam::overhead::MaskClass;
+    use oislam::overhead::candidate::carve;
+    use oislam::overhead::map::{MaskBuilder, PixelTransform};
+    use oislam::slam::cfar::{Cfar, CfarConfig};
+    use oislam::slam::projection::{ProjectionConfig, Projector};
+    use oislam::sonar::PolarImage;
+    use proptest::prelude::*;
+
+    fn ping() -> impl Strategy<Value = PolarImage> {
+        (1usize..760, 1usize..300, 1e-3f64..0.25, -89.0f64..89.0, 0.0f64..178.0, any::<u64>(), any::<bool>()).prop_map(
+            |(rows, beams, res, first_deg, span_deg, seed, ragged)| {
+                let (first, span) = (first_deg.to_radians(), span_deg.to_radians());
+                let bearings = (0..beams).map(|b| first + span * b as f64 / (beams.max(2) - 1) as f64).collect();
+                let mut x = seed | 1;
+                let mut intensity: Vec<u8> = (0..rows * beams)
+                    .map(|_| {
+                        x ^= x << 13;
+                        x ^= x >> 7;
+                        x ^= x << 17;
+                        (x >> 56) as u8
+                    })
+                    .collect();
+                if ragged {
+                    // A truncated image: the header promises more than the bytes hold.
+                    intensity.truncate(intensity.len() / 2);
+                }
+                PolarImage { n_ranges: rows, n_beams: beams, range_resolution: res, bearings, intensity }
+            },
+        )
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
+
+        #[test]
+        fn no_lookup_leaves_the_image(img in ping(), width in 8u32..300) {
+            let polar = ping_polar_picture(&img);
+            prop_assert_eq!((polar.width(), polar.height()), (img.n_beams as u32, img.n_ranges as u32));
+            prop_assert_eq!(ping_fan_picture(&img, width).width(), width);
+            // The far edge: the last row's outer boundary, approached from below.
+            let far = img.max_range() * (1.0 - f64::EPSILON);
+            for b in &img.bearings {
+                if let Some((row, beam)) = img.cell_of(far, *b) {
+                    prop_assert!(row < img.n_ranges && beam < img.n_beams);
+                }
+            }
+            let detections = Cfar::new(CfarConfig::default()).detect(&img);
+            prop_assert!(detections.iter().all(|&(r, b)| r < img.n_ranges && b < img.n_beams));
+            let points = Projector::new(ProjectionConfig::default()).points(&img, &detections);
+            let fan = img.fan();
+            if fan.is_valid() {
+                let georef = Georeference { latitude_deg: 40.0, longitude_deg: -74.0, x_axis_heading_deg: 0.0 };
+                let t = PixelTransform {
+                    origin: Point2::new(100.0, -100.0),
+                    column_step: Point2::new(0.0, 1.0),
+                    row_step: Point2::new(-1.0, 0.0),
+                };
+                let mut b = MaskBuilder::new(georef, t, 200, 200);
+                for r in 0..200 {
+                    b.push_row((0..200).map(move |c| if (r + c) % 7 == 0 { MaskClass::Structure } else { MaskClass::Water }));
+                }
+                let c = carve(&b.finish(), Pose2::new(0.0, 0.0, 0.3), fan, &points);
+                prop_assert!(c.cfar.iter().filter(|&&v| v == 1).count() <= points.len());
+            }
+        }
+    }
+}

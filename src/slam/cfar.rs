@@ -94,7 +94,7 @@ impl Cfar {
         let t = (self.config.training_cells / 2).max(1);
         let g = self.config.guard_cells / 2;
         let mut out = Vec::new();
-        if rows < 2 * (t + g) + 1 {
+        if rows < 2 * (t + g) + 1 || !img.is_well_formed() {
             return out;
         }
         let scale = self.tau / t as f64;

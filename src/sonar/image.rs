@@ -52,8 +52,21 @@ impl PolarImage {
         }
     }
 
+    /// The intensity of a cell; 0 (no echo) for a cell the image does not hold, so that no
+    /// lookup ever leaves the image, whatever shape a ping from outside has.
     pub fn at(&self, row: usize, beam: usize) -> u8 {
-        self.intensity[row * self.n_beams + beam]
+        if row >= self.n_ranges || beam >= self.n_beams {
+            return 0;
+        }
+        self.intensity.get(row * self.n_beams + beam).copied().unwrap_or(0)
+    }
+
+    /// Whether the intensities fill the declared rows and beams and every beam has a bearing.
+    pub fn is_well_formed(&self) -> bool {
+        self.n_ranges.checked_mul(self.n_beams) == Some(self.intensity.len())
+            && self.bearings.len() == self.n_beams
+            && self.range_resolution.is_finite()
+            && self.range_resolution > 0.0
     }
 
     pub fn range_of_row(&self, row: usize) -> f64 {
@@ -65,12 +78,15 @@ impl PolarImage {
     }
 
     /// Row and beam nearest to a (range, bearing) in the sonar frame, if inside the image.
+    /// The row is tested as an index, not as a range: `range < max_range()` can still divide to
+    /// `n_ranges` in floating point (a real 703-row ping did).
     pub fn cell_of(&self, range: f64, bearing: f64) -> Option<(usize, usize)> {
-        if range < 0.0 || range >= self.max_range() {
+        let row = range / self.range_resolution;
+        if !(row >= 0.0 && row < self.n_ranges as f64) {
             return None;
         }
         let (first, last) = (*self.bearings.first()?, *self.bearings.last()?);
-        if bearing < first || bearing > last {
+        if !(bearing >= first && bearing <= last) {
             return None;
         }
         let beam = match self.bearings.binary_search_by(|b| b.total_cmp(&bearing)) {
@@ -85,7 +101,7 @@ impl PolarImage {
                 }
             }
         };
-        Some(((range / self.range_resolution) as usize, beam))
+        (beam < self.n_beams).then_some((row as usize, beam))
     }
 }
 
