@@ -52,7 +52,9 @@ pub struct CandidateImage {
     pub grid: SonarGrid,
     /// Where the sonar was taken to be when carving (map frame).
     pub sonar_pose: Pose2,
-    /// 1 where the mask is static structure, 0 elsewhere (and outside the fan).
+    /// 1 where the mask is static structure, 0 elsewhere. Carved over the whole grid, the
+    /// corners beside the fan too: a registration searching around the carving pose needs the
+    /// structure just outside the fan (`inside` masks the fan itself).
     pub structure: Vec<u8>,
     /// 1 where a CFAR point falls.
     pub cfar: Vec<u8>,
@@ -74,16 +76,13 @@ pub fn carve(map: &OverheadMap, sonar_pose: Pose2, fan: Fan, points: &[Point2]) 
     for row in 0..CANDIDATE_ROWS {
         for col in 0..CANDIDATE_COLUMNS {
             let p = grid.cell_centre(col, row);
-            if !fan.contains(p.x, p.y) {
-                continue;
-            }
             let i = row * CANDIDATE_COLUMNS + col;
-            inside[i] = 1;
             let q = sonar_pose.transform_point(p);
-            if map.contains(q) {
-                on_map += 1;
-            }
             structure[i] = map.structure_at(q) as u8;
+            if fan.contains(p.x, p.y) {
+                inside[i] = 1;
+                on_map += map.contains(q) as usize;
+            }
         }
     }
     for p in points {
@@ -95,8 +94,8 @@ pub fn carve(map: &OverheadMap, sonar_pose: Pose2, fan: Fan, points: &[Point2]) 
 }
 
 impl CandidateImage {
-    /// Centres of the structure cells on the structure's outline: those with a 4-neighbour
-    /// inside the fan that is not structure (the fan's own edge is not an outline).
+    /// Centres of the structure cells on the structure's outline, over the whole grid: those
+    /// with a 4-neighbour that is not structure (the grid's own edge is not an outline).
     pub fn outline_points(&self) -> Vec<Point2> {
         let (w, h) = (CANDIDATE_COLUMNS, CANDIDATE_ROWS);
         let mut out = Vec::new();
@@ -106,10 +105,7 @@ impl CandidateImage {
                 if self.structure[i] == 0 {
                     continue;
                 }
-                let open = |c: usize, r: usize| {
-                    let j = r * w + c;
-                    self.inside[j] == 1 && self.structure[j] == 0
-                };
+                let open = |c: usize, r: usize| self.structure[r * w + c] == 0;
                 let edge = (col > 0 && open(col - 1, row))
                     || (col + 1 < w && open(col + 1, row))
                     || (row > 0 && open(col, row - 1))
@@ -125,7 +121,8 @@ impl CandidateImage {
     /// Share of the fan's cells that are structure.
     pub fn structure_share(&self) -> f64 {
         let inside = self.inside.iter().filter(|&&v| v == 1).count().max(1);
-        self.structure.iter().filter(|&&v| v == 1).count() as f64 / inside as f64
+        let built = self.inside.iter().zip(&self.structure).filter(|&(&i, &s)| i == 1 && s == 1).count();
+        built as f64 / inside as f64
     }
 }
 

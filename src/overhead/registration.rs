@@ -4,8 +4,9 @@
 //! second implementation of the same trait.
 
 use super::candidate::CandidateImage;
-use crate::geometry::{Mat3, Point2, Pose2};
-use crate::slam::icp::{ConsensusGrid, GuessSearch, Icp, IcpConfig, ScanTarget};
+use crate::geometry::{Mat3, Point2, Pose2, Tangent};
+use crate::slam::icp::{ConsensusGrid, GuessSearch, Icp, IcpConfig, ScanTarget, WindowScores};
+use crate::slam::pcm::CHI2_3DOF_99;
 use crate::slam::projection::voxel_downsample;
 use serde::{Deserialize, Serialize};
 
@@ -44,8 +45,14 @@ pub struct DirectRegistrationConfig {
     pub voxel_size_m: f64,
     pub min_source_points: usize,
     pub min_target_points: usize,
-    /// Search window of the initial guess around the carving pose.
+    /// Search window of the initial guess around the carving pose. Wider windows were tried
+    /// (three sigmas of the marginal): in a marina they find the wrong slip more often than
+    /// they rescue a keyframe carved more than 2 m off.
     pub search: GuessSearch,
+    /// A second peak of the search far from the match (beyond what its information allows)
+    /// scoring at least this share of the best makes the match ambiguous: piers, fingers and
+    /// pilings repeat every few metres.
+    pub ambiguity_ratio: f64,
     pub icp: IcpConfig,
     /// Overlap: share of source points with a target point within `overlap_distance_m`.
     pub overlap_distance_m: f64,
@@ -70,6 +77,7 @@ impl Default for DirectRegistrationConfig {
                 cell_m: 0.2,
                 consensus_distance_m: 0.6,
             },
+            ambiguity_ratio: 0.9,
             icp: IcpConfig { max_correspondence_m: 1.5, overlap_distance_m: 1.0, ..IcpConfig::default() },
             overlap_distance_m: 1.0,
             min_overlap: 0.8,
@@ -114,16 +122,19 @@ impl OverheadRegistration for DirectRegistration {
         if target.len() < c.min_target_points {
             return (Err("too little structure in the footprint"), seconds);
         }
+        let window = c.search;
         let aligned = (|| {
-            let grid = ConsensusGrid::new(&target, c.search.cell_m, c.search.consensus_distance_m)?;
-            let (start, _) = grid.search(source, &Pose2::IDENTITY, &c.search);
+            let grid = ConsensusGrid::new(&target, window.cell_m, window.consensus_distance_m)?;
+            let scored = grid.score_window(source, &Pose2::IDENTITY, &window);
+            let best = scored.best();
             let target = ScanTarget::new(target.clone())?;
-            let r = self.icp.align(source, &target, start)?;
-            Some((r, target))
+            let r = self.icp.align(source, &target, scored.poses[best])?;
+            let rival = strongest_rival(&scored, best, &r.transform, &r.information, &window);
+            Some((r, target, rival))
         })();
         let t2 = now();
         seconds.push(("icp", t2 - t1));
-        let Some((r, target)) = aligned else { return (Err("icp failed"), seconds) };
+        let Some((r, target, rival)) = aligned else { return (Err("icp failed"), seconds) };
         let overlap = target.overlap(source, &r.transform, c.overlap_distance_m);
         seconds.push(("overlap", now() - t2));
         if r.transform.translation().norm() > c.max_correction_m
@@ -134,6 +145,9 @@ impl OverheadRegistration for DirectRegistration {
         if overlap < c.min_overlap {
             return (Err("overlap too small"), seconds);
         }
+        if rival >= c.ambiguity_ratio {
+            return (Err("ambiguous"), seconds);
+        }
         let reg = Registration {
             correction: r.transform,
             information: r.information,
@@ -142,5 +156,98 @@ impl OverheadRegistration for DirectRegistration {
             target_points: target.points.len(),
         };
         (Ok(reg), seconds)
+    }
+}
+
+/// The score, as a share of the best's, of the strongest other peak of the search window that
+/// the match's information (widened by the window's step) says cannot be the same pose.
+fn strongest_rival(
+    scored: &WindowScores,
+    best: usize,
+    matched: &Pose2,
+    information: &Mat3,
+    window: &GuessSearch,
+) -> f64 {
+    let top = scored.scores[best];
+    if top == 0 {
+        return 0.0;
+    }
+    let step = 2.0 * window.half_width_m / (window.translation_steps.max(2) - 1) as f64;
+    let rot_step = 2.0 * window.half_angle_deg.to_radians() / (window.rotation_steps.max(2) - 1) as f64;
+    let resolution = Mat3::from_diagonal(&Tangent::new(step * step, step * step, rot_step * rot_step));
+    let Some(bound) = (information + Mat3::identity() * 1e-9).try_inverse().map(|c| c + resolution) else {
+        return 0.0;
+    };
+    let Some(weight) = bound.try_inverse() else { return 0.0 };
+    scored
+        .peaks()
+        .into_iter()
+        .filter(|&i| {
+            let e = matched.local(&scored.poses[i]);
+            (e.transpose() * weight * e)[(0, 0)] > CHI2_3DOF_99
+        })
+        .map(|i| scored.scores[i] as f64 / top as f64)
+        .fold(0.0, f64::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::overhead::candidate::{Fan, carve};
+    use crate::overhead::map::{MaskBuilder, PixelTransform};
+    use crate::overhead::{Georeference, MaskClass};
+
+    /// A 60 m map at 0.1 m/px holding 0.6 m square pilings at `centres` (north, east).
+    fn pilings(centres: &[Point2]) -> crate::overhead::OverheadMap {
+        let georef = Georeference { latitude_deg: 40.0, longitude_deg: -74.0, x_axis_heading_deg: 0.0 };
+        let t = PixelTransform {
+            origin: Point2::new(30.0, -30.0),
+            column_step: Point2::new(0.0, 0.1),
+            row_step: Point2::new(-0.1, 0.0),
+        };
+        let mut b = MaskBuilder::new(georef, t, 600, 600);
+        for r in 0..600 {
+            let north = 30.0 - r as f64 * 0.1;
+            b.push_row((0..600).map(|c| {
+                let east = -30.0 + c as f64 * 0.1;
+                let on = centres.iter().any(|p| (p.x - north).abs() <= 0.3 && (p.y - east).abs() <= 0.3);
+                if on { MaskClass::Structure } else { MaskClass::Water }
+            }));
+        }
+        b.finish()
+    }
+
+    /// What the sonar at the origin facing north hears: the near faces of the pilings in range.
+    fn returns(centres: &[Point2]) -> Vec<Point2> {
+        centres
+            .iter()
+            .filter(|p| p.x > 2.0 && p.norm() < 18.0)
+            .flat_map(|p| (-2..=2).map(move |k| Point2::new(p.x - 0.3, p.y + 0.12 * k as f64)))
+            .collect()
+    }
+
+    fn register(centres: &[Point2]) -> Result<Registration, Rejection> {
+        let fan = Fan { min_bearing: -65f64.to_radians(), max_bearing: 65f64.to_radians(), range_m: 20.0 };
+        let c = carve(&pilings(centres), Pose2::IDENTITY, fan, &returns(centres));
+        DirectRegistration::new(DirectRegistrationConfig::default()).register(&c, &|| 0.0).0
+    }
+
+    #[test]
+    fn a_lattice_of_pilings_is_ambiguous_and_an_irregular_field_is_not() {
+        // Pilings every 1.8 m: a shift by one spacing fits as well as the truth.
+        let lattice: Vec<Point2> =
+            (-10..=10).flat_map(|i| (-10..=10).map(move |j| Point2::new(1.8 * i as f64, 1.8 * j as f64))).collect();
+        assert_eq!(register(&lattice).err(), Some("ambiguous"));
+        // The same number of pilings scattered: one pose fits.
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let scattered: Vec<Point2> = (0..60).map(|_| Point2::new(3.0 + 14.0 * next(), -14.0 + 28.0 * next())).collect();
+        let r = register(&scattered).expect("an irregular field registers");
+        assert!(r.correction.translation().norm() < 0.3, "{:?}", r.correction);
     }
 }

@@ -143,7 +143,11 @@ pub struct SlamConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct NoiseConfig {
     pub prior_sigmas: [f64; 3],
-    /// Dead-reckoning factor between keyframes when SSM fails.
+    /// Dead-reckoning factor between consecutive keyframes (sigmas: m, m, rad). What dead
+    /// reckoning really errs by over a 2 m step: about 0.1 m from the DVL's noise, and a yaw
+    /// change good to a fraction of a degree (the AHRS error is slow, so its step-to-step change
+    /// is small). Twice as loose, the overhead-image factors could not carry a correction back
+    /// along the track (`benches/fly_through_table.py` with `[noise]` overrides).
     pub odometry_sigmas: [f64; 3],
     /// The AHRS heading at each keyframe as a unary factor, degrees (0: none). Wider than the
     /// compass's own sigma: its error is slow (magnetic disturbances), so successive keyframes
@@ -165,7 +169,7 @@ impl Default for NoiseConfig {
     fn default() -> Self {
         Self {
             prior_sigmas: [0.1, 0.1, 0.01],
-            odometry_sigmas: [0.2, 0.2, 0.02],
+            odometry_sigmas: [0.1, 0.1, 0.01],
             heading_sigma_deg: 3.0,
             dropout_velocity_sigma_mps: 0.1,
         }

@@ -305,6 +305,13 @@ impl ConsensusGrid {
     /// The pose in the window around `predicted` that most source points agree with (ties go
     /// to the one nearest the prediction), and its consensus count.
     pub fn search(&self, source: &[Point2], predicted: &Pose2, window: &GuessSearch) -> (Pose2, usize) {
+        let scored = self.score_window(source, predicted, window);
+        let best = scored.best();
+        (scored.poses[best], scored.scores[best])
+    }
+
+    /// Every pose of the window around `predicted` with its consensus count.
+    pub fn score_window(&self, source: &[Point2], predicted: &Pose2, window: &GuessSearch) -> WindowScores {
         let steps = |n: usize, half: f64| -> Vec<f64> {
             if n <= 1 || half == 0.0 {
                 return vec![0.0];
@@ -315,19 +322,82 @@ impl ConsensusGrid {
             steps(window.translation_steps, window.half_width_m),
             steps(window.rotation_steps, window.half_angle_deg.to_radians()),
         );
-        let mut best = (*predicted, self.consensus(source, predicted), 0.0);
+        let mut out = WindowScores {
+            predicted: *predicted,
+            poses: Vec::with_capacity(xs.len() * xs.len() * ths.len()),
+            deltas: Vec::with_capacity(xs.len() * xs.len() * ths.len()),
+            scores: Vec::with_capacity(xs.len() * xs.len() * ths.len()),
+            translation_steps: xs.len(),
+            rotation_steps: ths.len(),
+        };
         for &th in &ths {
             for &dx in &xs {
                 for &dy in &xs {
-                    let t = predicted.compose(&Pose2::new(dx, dy, th));
-                    let score = self.consensus(source, &t);
-                    let dist = dx * dx + dy * dy + th * th;
-                    if score > best.1 || (score == best.1 && dist < best.2) {
-                        best = (t, score, dist);
+                    let d = Pose2::new(dx, dy, th);
+                    let t = predicted.compose(&d);
+                    out.scores.push(self.consensus(source, &t));
+                    out.poses.push(t);
+                    out.deltas.push(d);
+                }
+            }
+        }
+        out
+    }
+}
+
+/// The consensus counts of a search window, indexed `(rotation, x, y)` in row-major order.
+pub struct WindowScores {
+    pub predicted: Pose2,
+    pub poses: Vec<Pose2>,
+    deltas: Vec<Pose2>,
+    pub scores: Vec<usize>,
+    translation_steps: usize,
+    rotation_steps: usize,
+}
+
+impl WindowScores {
+    /// Index of the best pose: the highest count, ties to the one nearest the prediction (the
+    /// prediction itself wins a tie with its neighbours).
+    pub fn best(&self) -> usize {
+        let dist = |d: &Pose2| d.x * d.x + d.y * d.y + d.yaw * d.yaw;
+        (0..self.scores.len())
+            .min_by(|&a, &b| {
+                self.scores[b].cmp(&self.scores[a]).then(dist(&self.deltas[a]).total_cmp(&dist(&self.deltas[b])))
+            })
+            .unwrap_or(0)
+    }
+
+    /// Indices of the local maxima: no neighbour in the window (in x, y and rotation) scores more.
+    pub fn peaks(&self) -> Vec<usize> {
+        let (n, r) = (self.translation_steps as i64, self.rotation_steps as i64);
+        let at = |k: i64, i: i64, j: i64| ((k * n + i) * n + j) as usize;
+        let mut out = Vec::new();
+        for k in 0..r {
+            for i in 0..n {
+                for j in 0..n {
+                    let s = self.scores[at(k, i, j)];
+                    let mut top = s > 0;
+                    for (dk, di, dj) in
+                        (-1..=1).flat_map(|a| (-1..=1).flat_map(move |b| (-1..=1).map(move |c| (a, b, c))))
+                    {
+                        let (kk, ii, jj) = (k + dk, i + di, j + dj);
+                        if kk >= 0
+                            && ii >= 0
+                            && jj >= 0
+                            && kk < r
+                            && ii < n
+                            && jj < n
+                            && self.scores[at(kk, ii, jj)] > s
+                        {
+                            top = false;
+                        }
+                    }
+                    if top {
+                        out.push(at(k, i, j));
                     }
                 }
             }
         }
-        (best.0, best.1)
+        out
     }
 }
