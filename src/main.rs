@@ -4,7 +4,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use oislam::companion::config::CompanionConfig;
-use oislam::eval::metrics::{Trajectory, evaluate};
+use oislam::eval::metrics::{Trajectory, evaluate, evaluate_laps};
 use oislam::eval::pictures::{Track, overlay_picture, ping_fan_picture, ping_polar_picture, save_png, world_picture};
 use oislam::geometry::Point2;
 use oislam::overhead::{MapConfig, OverheadMap};
@@ -282,6 +282,7 @@ fn demo(out: &Path, long: bool, seed: u64) -> Result<()> {
     };
     let config = SlamConfig::default();
     let mut rows = Vec::new();
+    let mut lap_tables = Vec::new();
     for (world_name, trajectory) in missions {
         let dir = out.join(trajectory);
         simulate(world_name, trajectory, seed, None, 0.1, &dir)?;
@@ -315,6 +316,26 @@ fn demo(out: &Path, long: bool, seed: u64) -> Result<()> {
             [Track { trajectory: &kb, colour: [255, 60, 60] }, Track { trajectory: &kp, colour: [255, 220, 0] }];
         let img = overlay_picture(&world, 0.2, &proposed.truth, &tracks, &proposed.slam.map_points(), &lines);
         save_png(&img, &dir.join("overlay.png"))?;
+        let laps = resolve_trajectory(trajectory, &world, seed)?.loops as usize;
+        if laps > 1 {
+            let per = |run: &OfflineRun| evaluate_laps(&run.keyframe_trajectory(), &run.truth, laps);
+            let (lp, lb) = (per(proposed)?, per(baseline)?);
+            let mut csv =
+                String::from("lap,keyframes,proposed_mae_m,baseline_mae_m,proposed_map_mae_m,baseline_map_mae_m\n");
+            for (p, b) in lp.iter().zip(&lb) {
+                csv += &format!(
+                    "{},{},{:.3},{:.3},{:.3},{:.3}\n",
+                    p.lap + 1,
+                    p.matched,
+                    p.position_mae_m,
+                    b.position_mae_m,
+                    p.map_position_mae_m,
+                    b.map_position_mae_m
+                );
+            }
+            std::fs::write(dir.join("laps.csv"), &csv)?;
+            lap_tables.push((trajectory.to_string(), csv));
+        }
         rows.push((trajectory.to_string(), reports.into_iter().map(|(_, r)| r).collect::<Vec<_>>()));
     }
     println!();
@@ -329,6 +350,17 @@ fn demo(out: &Path, long: bool, seed: u64) -> Result<()> {
                 "{mission:<16} {name:<9} {:>9.3} {:>9.3} {:>10.2} {:>10.2} {:>12.3}",
                 m.position_mae_m, m.position_rmse_m, m.yaw_mae_deg, m.yaw_rmse_deg, a.position_mae_m
             );
+        }
+    }
+    for (mission, csv) in &lap_tables {
+        println!("\n{mission}, lap by lap (MAE m relative to the first keyframe, then in the map frame):");
+        println!(
+            "{:>4} {:>10} {:>10} {:>10} {:>14} {:>14}",
+            "lap", "keyframes", "proposed", "baseline", "proposed map", "baseline map"
+        );
+        for line in csv.lines().skip(1) {
+            let f: Vec<&str> = line.split(',').collect();
+            println!("{:>4} {:>10} {:>10} {:>10} {:>14} {:>14}", f[0], f[1], f[2], f[3], f[4], f[5]);
         }
     }
     println!(
@@ -354,9 +386,14 @@ fn map_check(file: &Path, preview: Option<PathBuf>) -> Result<()> {
     let (stored, tiles) = m.stored_tiles();
     let g = &c.georef;
     println!("{}: ok", file.display());
+    let source = match (&c.outlines, &c.overhead_mask) {
+        (Some(o), _) => format!("rasterised from the outlines {}", o.file),
+        (None, Some(mask)) => mask.clone(),
+        (None, None) => "-".into(),
+    };
     println!(
         "  mask {} ({} x {} px, {:.3} m/px, rotated {:.2} deg from north-up)",
-        c.overhead_mask.as_deref().unwrap_or("-"),
+        source,
         m.width,
         m.height,
         m.transform.resolution(),
@@ -565,7 +602,7 @@ struct LoadedMap {
 
 fn load_map(path: &Path) -> Result<LoadedMap> {
     let config = MapConfig::load(path)?;
-    let mask = config.load_mask()?.with_context(|| format!("{}: names no overhead_mask", path.display()))?;
+    let mask = config.load_mask()?.with_context(|| format!("{}: names neither overhead_mask nor [outlines]", path.display()))?;
     Ok(LoadedMap { config, mask: Arc::new(mask) })
 }
 

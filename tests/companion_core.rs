@@ -125,6 +125,7 @@ fn with_map() -> CompanionConfig {
             georef: Georeference { latitude_deg: 40.746, longitude_deg: -74.0255, x_axis_heading_deg: 75.0 },
             overhead_image: None,
             overhead_mask: None,
+            outlines: None,
             initial_north_m: 10.0,
             initial_east_m: -5.0,
             initial_heading_deg: 45.0,

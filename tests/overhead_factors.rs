@@ -128,3 +128,45 @@ fn a_map_with_a_pier_missing_stays_within_the_baseline() {
     let outdated = mask_of(&w, m);
     check_no_worse("pier-1 missing", &run(m, Some(outdated)), m, 1.0);
 }
+
+#[test]
+fn a_mask_rasterised_from_geojson_outlines_agrees_with_the_image_mask_and_aids_as_well() {
+    let m = mission();
+    let mut config = m.map.clone();
+    config.overhead_mask = None;
+    config.overhead_image = None;
+    config.outlines = Some(oislam::overhead::OutlineSource {
+        file: m.dir.join("outlines.geojson").display().to_string(),
+        resolution_m: 0.1,
+        width_m: 1.0,
+    });
+    let outlines = Arc::new(config.load_mask().unwrap().unwrap());
+    // Cell by cell over the image mask's extent, every 0.5 m: the image shows the tops of the
+    // structures a little displaced (relief, the camera's height), the outlines their footprint.
+    let (mut both, mut either) = (0usize, 0usize);
+    let corners = m.mask.corners();
+    let lo =
+        corners.iter().fold(Point2::new(f64::INFINITY, f64::INFINITY), |a, p| Point2::new(a.x.min(p.x), a.y.min(p.y)));
+    let hi = corners
+        .iter()
+        .fold(Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY), |a, p| Point2::new(a.x.max(p.x), a.y.max(p.y)));
+    let mut n = lo.x;
+    while n < hi.x {
+        let mut e = lo.y;
+        while e < hi.y {
+            let p = Point2::new(n, e);
+            let (a, b) = (m.mask.structure_at(p), outlines.structure_at(p));
+            both += (a && b) as usize;
+            either += (a || b) as usize;
+            e += 0.5;
+        }
+        n += 0.5;
+    }
+    let iou = both as f64 / either.max(1) as f64;
+    eprintln!("outlines against the image mask: intersection over union {iou:.3} ({either} structure cells)");
+    assert!(iou > 0.7, "{iou}");
+    let r = run(m, Some(outlines));
+    let a = absolute(&r);
+    eprintln!("outlines: map-frame MAE {:.3} m, baseline {:.3} m", a.position_mae_m, m.baseline.position_mae_m);
+    assert!(a.position_mae_m < m.baseline.position_mae_m, "{a:?}");
+}

@@ -183,9 +183,63 @@ pub fn evaluate_absolute(estimate: &Trajectory, truth: &Trajectory) -> Result<Ab
     })
 }
 
+/// Errors of one lap of a looped mission.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct LapMetrics {
+    pub lap: usize,
+    pub matched: usize,
+    /// Relative to the mission's first matched pose (the paper's metric), over this lap.
+    pub position_mae_m: f64,
+    /// In the map frame, over this lap.
+    pub map_position_mae_m: f64,
+}
+
+/// The errors of `estimate` lap by lap: a pose belongs to lap `i` when the truth has travelled
+/// between `i` and `i + 1` lap lengths (the whole distance over `laps`) by its time.
+pub fn evaluate_laps(estimate: &Trajectory, truth: &Trajectory, laps: usize) -> Result<Vec<LapMetrics>, MetricsError> {
+    let pairs = matched_pairs(estimate, truth)?;
+    let mut travelled = vec![0.0];
+    for w in pairs.windows(2) {
+        travelled.push(travelled.last().unwrap_or(&0.0) + w[0].1.translation().distance(w[1].1.translation()));
+    }
+    let lap_length = travelled.last().copied().unwrap_or(0.0) / laps.max(1) as f64;
+    let (e0, g0) = pairs[0];
+    let mut out: Vec<LapMetrics> = (0..laps.max(1)).map(|lap| LapMetrics { lap, ..LapMetrics::default() }).collect();
+    for ((e, g), d) in pairs.iter().zip(&travelled) {
+        let lap = if lap_length > 0.0 { ((d / lap_length) as usize).min(out.len() - 1) } else { 0 };
+        let o = &mut out[lap];
+        o.matched += 1;
+        o.position_mae_m += e0.between(e).translation().distance(g0.between(g).translation());
+        o.map_position_mae_m += e.translation().distance(g.translation());
+    }
+    for o in &mut out {
+        let n = o.matched.max(1) as f64;
+        o.position_mae_m /= n;
+        o.map_position_mae_m /= n;
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn laps_split_by_distance_travelled() {
+        let (mut est, mut truth) = (Trajectory::default(), Trajectory::default());
+        // Four laps of a 10 m line, out and back twice; the estimate drifts 0.1 m per lap.
+        for i in 0..40 {
+            let lap = i / 10;
+            let x = if lap % 2 == 0 { (i % 10) as f64 } else { 10.0 - (i % 10) as f64 };
+            truth.push(i as f64, Pose2::new(x, 0.0, 0.0));
+            est.push(i as f64, Pose2::new(x, 0.1 * lap as f64, 0.0));
+        }
+        let laps = evaluate_laps(&est, &truth, 4).unwrap();
+        assert!(laps.iter().all(|l| l.matched == 10), "{laps:?}");
+        for (k, l) in laps.iter().enumerate() {
+            assert!((l.map_position_mae_m - 0.1 * k as f64).abs() < 1e-9, "{l:?}");
+        }
+    }
 
     #[test]
     fn identical_trajectories_in_different_frames_have_zero_error() {

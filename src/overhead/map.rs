@@ -7,6 +7,7 @@
 
 use super::georef::{Georeference, utm_forward, utm_zone};
 use super::grid::{ImageGrid, MaskClass};
+use super::outlines::{Rasterisation, rasterise_geojson};
 use crate::geometry::Point2;
 use serde::{Deserialize, Serialize};
 use std::io::BufReader;
@@ -351,6 +352,9 @@ pub struct MapConfig {
     /// Its class mask (PNG with a world file): what registration uses.
     #[serde(default)]
     pub overhead_mask: Option<String>,
+    /// Or the structures as vector outlines, rasterised into the mask (`[outlines]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub outlines: Option<OutlineSource>,
     #[serde(default)]
     pub colours: MaskColours,
     /// Where the dive starts, NED metres from the georeference, and the heading in degrees.
@@ -368,6 +372,26 @@ fn one() -> f64 {
     1.0
 }
 
+fn tenth() -> f64 {
+    0.1
+}
+
+/// Piers, quays, breakwaters and pilings as GeoJSON in WGS84 (an OpenStreetMap export).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutlineSource {
+    pub file: String,
+    /// Metres per pixel of the rasterised mask.
+    #[serde(default = "tenth")]
+    pub resolution_m: f64,
+    /// Width given to outlines that are lines (quay walls) or points (pilings), metres.
+    #[serde(default = "one")]
+    pub width_m: f64,
+}
+
+/// Water kept around rasterised outlines: a sonar range beyond the outermost structure.
+const OUTLINE_MARGIN_M: f64 = 40.0;
+
 impl MapConfig {
     /// A standalone map file; its paths are made relative to the working directory.
     pub fn load(path: &Path) -> Result<Self, MapError> {
@@ -382,7 +406,8 @@ impl MapConfig {
     }
 
     pub fn resolve_paths(&mut self, base: &Path) {
-        for p in [&mut self.overhead_image, &mut self.overhead_mask].into_iter().flatten() {
+        let outlines = self.outlines.as_mut().map(|o| &mut o.file);
+        for p in [self.overhead_image.as_mut(), self.overhead_mask.as_mut(), outlines].into_iter().flatten() {
             if Path::new(p.as_str()).is_relative() {
                 *p = base.join(&*p).display().to_string();
             }
@@ -412,6 +437,16 @@ impl MapConfig {
         if let Err(m) = self.colours.palette() {
             p.push(m);
         }
+        if self.overhead_mask.is_some() && self.outlines.is_some() {
+            p.push("overhead_mask and outlines: give one source of the mask, not both".into());
+        }
+        if let Some(o) = &self.outlines {
+            for (k, v) in [("outlines.resolution_m", o.resolution_m), ("outlines.width_m", o.width_m)] {
+                if !(v.is_finite() && v > 0.0) {
+                    p.push(format!("{k}: {v} must be a positive number"));
+                }
+            }
+        }
         p
     }
 
@@ -425,8 +460,15 @@ impl MapConfig {
         }
     }
 
-    /// The structure mask, checked against the overhead image when both are given.
+    /// The structure mask, checked against the overhead image when both are given, or
+    /// rasterised from the outlines.
     pub fn load_mask(&self) -> Result<Option<OverheadMap>, MapError> {
+        if let Some(o) = &self.outlines {
+            let path = Path::new(&o.file);
+            let text = std::fs::read_to_string(path).map_err(|source| MapError::Io { path: path.into(), source })?;
+            let r = Rasterisation { resolution_m: o.resolution_m, line_width_m: o.width_m, margin_m: OUTLINE_MARGIN_M };
+            return rasterise_geojson(&text, self.georef, r).map(Some).map_err(|e| invalid(path, e.to_string()));
+        }
         let Some(mask) = &self.overhead_mask else { return Ok(None) };
         let mask_path = Path::new(mask);
         let map = OverheadMap::load_png(mask_path, self.georef, &self.colours)?;

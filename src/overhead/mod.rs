@@ -8,6 +8,7 @@ pub mod candidate;
 mod georef;
 mod grid;
 pub mod map;
+pub mod outlines;
 pub mod registration;
 
 pub use aiding::{
@@ -15,4 +16,4 @@ pub use aiding::{
 };
 pub use georef::{Georeference, UtmCoordinate, utm_forward, utm_zone};
 pub use grid::{ImageGrid, MaskClass, write_georeference_files};
-pub use map::{MapConfig, MapError, OverheadMap};
+pub use map::{MapConfig, MapError, OutlineSource, OverheadMap};

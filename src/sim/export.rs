@@ -5,7 +5,7 @@
 use super::mission::{MissionConfig, SIM_EPOCH_UNIX_NS, run_mission};
 use super::overhead::{CameraModel, render_overhead};
 use super::trajectory::Trajectory;
-use super::world::World;
+use super::world::{ObjectClass, World};
 use crate::eval::pictures::{save_png, world_picture};
 use crate::overhead::{MapConfig, write_georeference_files};
 use crate::record::{GroundTruth, RecordError, RecordWriter, Stream};
@@ -58,6 +58,7 @@ pub fn simulated_map(world: &World, start: GroundTruth, seed: u64) -> MapConfig 
         georef: world.georef,
         overhead_image: Some("overhead.png".into()),
         overhead_mask: Some("overhead_mask.png".into()),
+        outlines: None,
         colours: Default::default(),
         initial_north_m: start.north + n(),
         initial_east_m: start.east + n(),
@@ -67,14 +68,56 @@ pub fn simulated_map(world: &World, start: GroundTruth, seed: u64) -> MapConfig 
     }
 }
 
+/// The world's static structures as GeoJSON in WGS84, one feature per object with its kind
+/// (what an OpenStreetMap export of the harbour's piers and quays gives).
+pub fn outlines_geojson(world: &World) -> String {
+    use geojson::{Feature, FeatureCollection, Geometry, GeometryValue};
+    let features = world
+        .objects
+        .iter()
+        .filter(|o| o.class == ObjectClass::Structure)
+        .map(|o| {
+            let polygons: Vec<Vec<Vec<Vec<f64>>>> = o
+                .above_water
+                .iter()
+                .map(|s| {
+                    let mut ring: Vec<Vec<f64>> = s
+                        .to_polygon(24)
+                        .vertices
+                        .iter()
+                        .map(|v| {
+                            let (lat, lon) = world.georef.ned_to_geodetic(world.georef.local_to_ned(*v));
+                            vec![lon, lat]
+                        })
+                        .collect();
+                    if let Some(first) = ring.first().cloned() {
+                        ring.push(first);
+                    }
+                    vec![ring]
+                })
+                .collect();
+            let mut properties = serde_json::Map::new();
+            properties.insert("id".into(), o.id.clone().into());
+            properties.insert("man_made".into(), o.kind.clone().into());
+            Feature {
+                geometry: Some(Geometry::new(GeometryValue::new_multi_polygon(polygons))),
+                properties: Some(properties),
+                ..Feature::default()
+            }
+        })
+        .collect();
+    FeatureCollection { features, bbox: None, foreign_members: None }.to_string()
+}
+
 /// The files `write_overhead_map` writes.
-pub const MAP_FILES: [&str; 7] = [
+pub const MAP_FILES: [&str; 8] = [
     "overhead.png",
     "overhead.pgw",
     "overhead.prj",
     "overhead_mask.png",
     "overhead_mask.pgw",
     "overhead_mask.prj",
+    "outlines.geojson",
     "map.toml",
 ];
 
@@ -94,6 +137,8 @@ pub fn write_overhead_map(
         img.save(&p).map_err(|source| ExportError::Image { path: p.clone(), source })?;
         write_georeference_files(&p, &overhead.grid, &world.georef).map_err(io(&p))?;
     }
+    let p = dir.join("outlines.geojson");
+    std::fs::write(&p, outlines_geojson(world)).map_err(io(&p))?;
     Ok(simulated_map(world, start, seed))
 }
 
