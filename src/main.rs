@@ -602,7 +602,9 @@ struct LoadedMap {
 
 fn load_map(path: &Path) -> Result<LoadedMap> {
     let config = MapConfig::load(path)?;
-    let mask = config.load_mask()?.with_context(|| format!("{}: names neither overhead_mask nor [outlines]", path.display()))?;
+    let mask = config
+        .load_mask()?
+        .with_context(|| format!("{}: names neither overhead_mask nor [outlines]", path.display()))?;
     Ok(LoadedMap { config, mask: Arc::new(mask) })
 }
 

@@ -69,6 +69,170 @@ fn classify(palette: &[(MaskClass, [u8; 3]); 3], c: [u8; 3]) -> MaskClass {
     palette.iter().min_by_key(|(_, k)| d(k)).map_or(MaskClass::Water, |(class, _)| *class)
 }
 
+/// The classes of one row of 8-bit pixels of `channels` samples (grey is painted as RGB grey).
+fn classified<'a>(
+    row: &'a [u8],
+    channels: usize,
+    palette: &'a [(MaskClass, [u8; 3]); 3],
+) -> impl Iterator<Item = MaskClass> + 'a {
+    row.chunks_exact(channels.max(1)).map(move |p| {
+        let rgb = if channels < 3 { [p[0]; 3] } else { [p[0], p[1], p[2]] };
+        classify(palette, rgb)
+    })
+}
+
+fn with_structure(map: OverheadMap, path: &Path) -> Result<OverheadMap, MapError> {
+    if map.class_counts[1] == 0 {
+        return Err(invalid(path, "the mask has no structure pixels: nothing to register against"));
+    }
+    Ok(map)
+}
+
+fn is_tiff(path: &Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("tif") || e.eq_ignore_ascii_case("tiff"))
+}
+
+/// Size and georeference of a raster of either format.
+fn raster_georeference(path: &Path, georef: &Georeference) -> Result<(usize, usize, PixelTransform), MapError> {
+    if is_tiff(path) {
+        let t = GeoTiff::open(path, georef)?;
+        return Ok((t.width, t.height, t.transform));
+    }
+    let (w, h) =
+        image::image_dimensions(path).map_err(|e| MapError::Png { path: path.into(), message: e.to_string() })?;
+    Ok((w as usize, h as usize, read_world_file(path, georef)?))
+}
+
+/// A GeoTIFF opened for reading: its size, samples per pixel and georeference.
+struct GeoTiff {
+    path: PathBuf,
+    decoder: tiff::decoder::Decoder<BufReader<std::fs::File>>,
+    width: usize,
+    height: usize,
+    channels: usize,
+    transform: PixelTransform,
+}
+
+impl GeoTiff {
+    fn open(path: &Path, georef: &Georeference) -> Result<Self, MapError> {
+        use tiff::ColorType;
+        use tiff::tags::Tag;
+        let bad = |e: tiff::TiffError| invalid(path, format!("not a readable TIFF: {e}"));
+        let file = std::fs::File::open(path).map_err(|source| MapError::Io { path: path.into(), source })?;
+        let mut d = tiff::decoder::Decoder::new(BufReader::new(file)).map_err(bad)?;
+        let (w, h) = d.dimensions().map_err(bad)?;
+        let channels = match d.colortype().map_err(bad)? {
+            ColorType::Gray(8) => 1,
+            ColorType::GrayA(8) => 2,
+            ColorType::RGB(8) => 3,
+            ColorType::RGBA(8) => 4,
+            other => return Err(invalid(path, format!("{other:?} pixels: the mask must be 8-bit grey or RGB(A)"))),
+        };
+        if d.find_tag_unsigned::<u16>(Tag::PlanarConfiguration).map_err(bad)?.unwrap_or(1) != 1 {
+            return Err(invalid(path, "planar (band-separated) TIFFs are not read; save the mask interleaved"));
+        }
+        let f64s = |d: &mut tiff::decoder::Decoder<_>, tag| -> Result<Option<Vec<f64>>, MapError> {
+            d.find_tag(tag).map_err(bad)?.map(|v| v.into_f64_vec().map_err(bad)).transpose()
+        };
+        let keys =
+            d.find_tag(Tag::GeoKeyDirectoryTag).map_err(bad)?.map(|v| v.into_u16_vec()).transpose().map_err(bad)?;
+        let key = |id: u16| -> Option<u16> {
+            let k = keys.as_ref()?;
+            // Header of four, then (id, location, count, value) per key; location 0: the value is inline.
+            k.get(4..)?.chunks_exact(4).find(|e| e[0] == id && e[1] == 0).map(|e| e[3])
+        };
+        // PixelIsArea (the default): the tie point is a pixel's corner, not its centre.
+        let corner = key(1025).unwrap_or(1) == 1;
+        let affine = if let Some(m) = f64s(&mut d, Tag::ModelTransformationTag)? {
+            if m.len() != 16 {
+                return Err(invalid(path, "ModelTransformation must hold 16 numbers"));
+            }
+            [m[0], m[4], m[1], m[5], m[3], m[7]]
+        } else {
+            let scale = f64s(&mut d, Tag::ModelPixelScaleTag)?;
+            let tie = f64s(&mut d, Tag::ModelTiepointTag)?;
+            let (Some(s), Some(t)) = (scale, tie) else {
+                return Err(invalid(
+                    path,
+                    "no ModelTransformation nor ModelPixelScale + ModelTiepoint: not georeferenced",
+                ));
+            };
+            if s.len() < 2 || t.len() < 6 {
+                return Err(invalid(path, "ModelPixelScale or ModelTiepoint is too short"));
+            }
+            [s[0], 0.0, 0.0, -s[1], t[3] - t[0] * s[0], t[4] + t[1] * s[1]]
+        };
+        // Move the origin from the corner to the centre of pixel (0, 0), as a world file has it.
+        let half = if corner { 0.5 } else { 0.0 };
+        let a = [
+            affine[0],
+            affine[1],
+            affine[2],
+            affine[3],
+            affine[4] + half * (affine[0] + affine[2]),
+            affine[5] + half * (affine[1] + affine[3]),
+        ];
+        if a.iter().any(|x| !x.is_finite()) {
+            return Err(invalid(path, "its georeference holds a value that is not a number"));
+        }
+        let transform = match (key(1024), key(3072)) {
+            (Some(2), _) => PixelTransform::from_geographic_affine(a, georef),
+            (_, Some(code @ 32601..=32660)) => PixelTransform::from_utm_affine(a, (code - 32600) as u8, true, georef),
+            (_, Some(code @ 32701..=32760)) => PixelTransform::from_utm_affine(a, (code - 32700) as u8, false, georef),
+            (_, Some(code)) => return Err(invalid(path, format!("EPSG {code}: only WGS 84 UTM or degrees is read"))),
+            (_, None) => {
+                PixelTransform::from_utm_affine(a, utm_zone(georef.longitude_deg), georef.latitude_deg >= 0.0, georef)
+            }
+        }
+        .map_err(|m| invalid(path, m))?;
+        Ok(Self { path: path.into(), decoder: d, width: w as usize, height: h as usize, channels, transform })
+    }
+
+    /// Calls `f` with each row of pixels, top to bottom, holding one strip or row of tiles.
+    fn for_each_row(&mut self, mut f: impl FnMut(&[u8])) -> Result<(), MapError> {
+        let path = self.path.clone();
+        let bad = |e: tiff::TiffError| invalid(&path, format!("not a readable TIFF: {e}"));
+        let (w, h, ch) = (self.width, self.height, self.channels);
+        let d = &mut self.decoder;
+        let (cw, chh) = d.chunk_dimensions();
+        let (cw, chh) = (cw.max(1) as usize, chh.max(1) as usize);
+        let across = w.div_ceil(cw);
+        let chunks = match d.get_chunk_type() {
+            tiff::decoder::ChunkType::Strip => d.strip_count().map_err(bad)? as usize,
+            tiff::decoder::ChunkType::Tile => d.tile_count().map_err(bad)? as usize,
+        };
+        if chunks < h.div_ceil(chh) * across {
+            return Err(invalid(&path, "holds fewer strips or tiles than its size needs"));
+        }
+        let mut band = vec![0u8; chh * w * ch];
+        for band_index in 0..h.div_ceil(chh) {
+            let rows = chh.min(h - band_index * chh);
+            for tx in 0..across {
+                let index = band_index * across + tx;
+                let data = match d.read_chunk(index as u32).map_err(bad)? {
+                    tiff::decoder::DecodingResult::U8(v) => v,
+                    _ => return Err(invalid(&path, "a chunk is not 8-bit")),
+                };
+                let cols = cw.min(w - tx * cw);
+                let stride = data.len() / rows.max(1);
+                if stride < cols * ch {
+                    return Err(invalid(&path, format!("chunk {index} holds too few bytes")));
+                }
+                for r in 0..rows {
+                    let src = &data[r * stride..r * stride + cols * ch];
+                    band[(r * w + tx * cw) * ch..(r * w + tx * cw + cols) * ch].copy_from_slice(src);
+                }
+            }
+            for r in 0..rows {
+                f(&band[r * w * ch..(r + 1) * w * ch]);
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Pixel centres to NED metres: `ned = origin + col * column_step + row * row_step`, pixel
 /// `(0, 0)` centred at `origin` (as a world file states it).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -120,6 +284,11 @@ impl PixelTransform {
         if v.len() != 6 || v.iter().any(|x| !x.is_finite()) {
             return Err(format!("a world file has 6 numbers, this one {}", v.len()));
         }
+        Self::from_utm_affine([v[0], v[1], v[2], v[3], v[4], v[5]], zone, north, georef)
+    }
+
+    /// From the six terms of a world file (pixel centres, UTM metres of `zone`).
+    pub fn from_utm_affine(v: [f64; 6], zone: u8, north: bool, georef: &Georeference) -> Result<Self, String> {
         let utm = |p: Point2| {
             let (lat, lon) = georef.ned_to_geodetic(p);
             let u = utm_forward(lat, lon, zone, north);
@@ -140,6 +309,18 @@ impl PixelTransform {
         let column_step = to_ned(Point2::new(v[0], v[1]));
         let row_step = to_ned(Point2::new(v[2], v[3]));
         if column_step.cross(row_step).abs() < 1e-12 {
+            return Err("its pixel axes are parallel".into());
+        }
+        Ok(Self { origin, column_step, row_step })
+    }
+
+    /// From the six terms of a world file in WGS84 degrees (longitude, latitude).
+    pub fn from_geographic_affine(v: [f64; 6], georef: &Georeference) -> Result<Self, String> {
+        let ned = |lon: f64, lat: f64| georef.geodetic_to_ned(lat, lon);
+        let origin = ned(v[4], v[5]);
+        let column_step = ned(v[4] + v[0], v[5] + v[1]) - origin;
+        let row_step = ned(v[4] + v[2], v[5] + v[3]) - origin;
+        if !(origin.is_finite() && column_step.cross(row_step).abs() > 1e-12) {
             return Err("its pixel axes are parallel".into());
         }
         Ok(Self { origin, column_step, row_step })
@@ -264,17 +445,28 @@ impl OverheadMap {
         };
         let mut b = MaskBuilder::new(georef, transform, w, h);
         while let Some(row) = reader.next_row().map_err(png_err)? {
-            let px = row.data().chunks_exact(channels).map(|p| {
-                let rgb = if channels < 3 { [p[0]; 3] } else { [p[0], p[1], p[2]] };
-                classify(&palette, rgb)
-            });
-            b.push_row(px);
+            b.push_row(classified(row.data(), channels, &palette));
         }
-        let map = b.finish();
-        if map.class_counts[1] == 0 {
-            return Err(invalid(path, "the mask has no structure pixels: nothing to register against"));
-        }
-        Ok(map)
+        with_structure(b.finish(), path)
+    }
+
+    /// Reads a class-mask GeoTIFF (8-bit grey, grey + alpha, RGB or RGBA, in strips or tiles;
+    /// uncompressed, LZW or Deflate), georeferenced by its ModelTransformation or its
+    /// ModelPixelScale and ModelTiepoint tags in UTM (ProjectedCSType EPSG 326zz / 327zz) or
+    /// WGS84 degrees, a strip or a row of tiles at a time.
+    pub fn load_geotiff(path: &Path, georef: Georeference, colours: &MaskColours) -> Result<Self, MapError> {
+        let palette = colours.palette().map_err(|m| invalid(path, m))?;
+        let mut tif = GeoTiff::open(path, &georef)?;
+        let (w, h) = (tif.width, tif.height);
+        let mut b = MaskBuilder::new(georef, tif.transform, w, h);
+        let channels = tif.channels;
+        tif.for_each_row(|row| b.push_row(classified(row, channels, &palette)))?;
+        with_structure(b.finish(), path)
+    }
+
+    /// A mask of either format, by its extension (`.tif`/`.tiff`: GeoTIFF, otherwise PNG).
+    pub fn load(path: &Path, georef: Georeference, colours: &MaskColours) -> Result<Self, MapError> {
+        if is_tiff(path) { Self::load_geotiff(path, georef, colours) } else { Self::load_png(path, georef, colours) }
     }
 
     /// Whether the pixel under NED point `p` is static structure (outside the map: no).
@@ -346,10 +538,11 @@ fn read_world_file(png: &Path, georef: &Georeference) -> Result<PixelTransform, 
 #[serde(deny_unknown_fields)]
 pub struct MapConfig {
     pub georef: Georeference,
-    /// The georeferenced overhead image (PNG with a world file), for pictures and the network.
+    /// The georeferenced overhead image (PNG with a world file, or a GeoTIFF), for pictures and
+    /// the network.
     #[serde(default)]
     pub overhead_image: Option<String>,
-    /// Its class mask (PNG with a world file): what registration uses.
+    /// Its class mask (PNG with a world file, or a GeoTIFF `.tif`): what registration uses.
     #[serde(default)]
     pub overhead_mask: Option<String>,
     /// Or the structures as vector outlines, rasterised into the mask (`[outlines]`).
@@ -471,18 +664,16 @@ impl MapConfig {
         }
         let Some(mask) = &self.overhead_mask else { return Ok(None) };
         let mask_path = Path::new(mask);
-        let map = OverheadMap::load_png(mask_path, self.georef, &self.colours)?;
+        let map = OverheadMap::load(mask_path, self.georef, &self.colours)?;
         if let Some(img) = &self.overhead_image {
             let img_path = Path::new(img);
-            let (w, h) = image::image_dimensions(img_path)
-                .map_err(|e| MapError::Png { path: img_path.into(), message: e.to_string() })?;
-            if (w as usize, h as usize) != (map.width, map.height) {
+            let (w, h, image_transform) = raster_georeference(img_path, &self.georef)?;
+            if (w, h) != (map.width, map.height) {
                 return Err(invalid(
                     mask_path,
                     format!("is {}x{} pixels but its image {} is {w}x{h}", map.width, map.height, img_path.display()),
                 ));
             }
-            let image_transform = read_world_file(img_path, &self.georef)?;
             let off = image_transform.origin.distance(map.transform.origin);
             let steps = (image_transform.column_step - map.transform.column_step).norm()
                 + (image_transform.row_step - map.transform.row_step).norm();
@@ -545,6 +736,79 @@ mod tests {
         assert!(!map.structure_at(Point2::new(-50.0, 0.0)));
         let moved = map.moved(Point2::new(0.0, 10.0), 0.0, Point2::default());
         assert!(moved.structure_at(grid.pixel_center(500.0, 110.0) + Point2::new(0.0, 10.0)));
+    }
+
+    /// Writes `mask` as an RGB GeoTIFF with the world-file terms `v` (UTM of the georeference's
+    /// zone): by pixel scale and tie point (PixelIsArea; `v` must be grid-aligned), or by a
+    /// ModelTransformation (PixelIsPoint).
+    fn write_geotiff(path: &Path, mask: &image::RgbImage, v: &[f64; 6], by_matrix: bool) {
+        use tiff::encoder::{TiffEncoder, colortype::RGB8};
+        use tiff::tags::Tag;
+        let zone = utm_zone(georef().longitude_deg) as u16;
+        let raster_type = if by_matrix { 2 } else { 1 };
+        let keys: [u16; 16] = [1, 1, 0, 3, 1024, 0, 1, 1, 1025, 0, 1, raster_type, 3072, 0, 1, 32600 + zone];
+        let mut enc = TiffEncoder::new(std::fs::File::create(path).unwrap()).unwrap();
+        let mut img = enc.new_image::<RGB8>(mask.width(), mask.height()).unwrap();
+        if by_matrix {
+            let m = [v[0], v[2], 0.0, v[4], v[1], v[3], 0.0, v[5], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+            img.encoder().write_tag(Tag::ModelTransformationTag, &m[..]).unwrap();
+        } else {
+            // The tie point is pixel (0, 0)'s corner, half a pixel from the world file's centre.
+            let (cx, cy) = (v[4] - 0.5 * v[0], v[5] - 0.5 * v[3]);
+            img.encoder().write_tag(Tag::ModelPixelScaleTag, &[v[0], -v[3], 0.0][..]).unwrap();
+            img.encoder().write_tag(Tag::ModelTiepointTag, &[0.0, 0.0, 0.0, cx, cy, 0.0][..]).unwrap();
+        }
+        img.encoder().write_tag(Tag::GeoKeyDirectoryTag, &keys[..]).unwrap();
+        img.rows_per_strip(7).unwrap();
+        img.write_data(mask.as_raw()).unwrap();
+    }
+
+    #[test]
+    fn a_geotiff_mask_reads_as_its_png_twin() {
+        let grid = ImageGrid::covering(Point2::new(-20.0, -30.0), Point2::new(40.0, 50.0), 0.1);
+        let mut mask = image::RgbImage::from_pixel(grid.width, grid.height, image::Rgb([0, 0, 255]));
+        for y in 100..160 {
+            for x in 200..650 {
+                mask.put_pixel(x, y, image::Rgb([255, 255, 255]));
+            }
+        }
+        mask.put_pixel(3, 5, image::Rgb([255, 255, 255]));
+        let dir = std::env::temp_dir().join(format!("oislam-geotiff-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let png = dir.join("m.png");
+        mask.save(&png).unwrap();
+        write_georeference_files(&png, &grid, &georef()).unwrap();
+        let text = std::fs::read_to_string(png.with_extension("pgw")).unwrap();
+        let w: Vec<f64> = text.split_whitespace().map(|t| t.parse().unwrap()).collect();
+        // The image as written (turned with the harbour frame), and the same grid-aligned.
+        for (v, by_matrix) in [([w[0], w[1], w[2], w[3], w[4], w[5]], true), ([0.1, 0.0, 0.0, -0.1, w[4], w[5]], false)]
+        {
+            let twin_png = dir.join(format!("twin-{by_matrix}.png"));
+            mask.save(&twin_png).unwrap();
+            let terms: Vec<String> = v.iter().map(|x| format!("{x:.10}")).collect();
+            std::fs::write(twin_png.with_extension("pgw"), terms.join("\n")).unwrap();
+            let twin = OverheadMap::load_png(&twin_png, georef(), &MaskColours::default()).unwrap();
+            let tif = dir.join(format!("m-{by_matrix}.tif"));
+            write_geotiff(&tif, &mask, &v, by_matrix);
+            let map = OverheadMap::load(&tif, georef(), &MaskColours::default()).unwrap();
+            assert_eq!((map.width, map.height), (twin.width, twin.height));
+            assert_eq!(map.class_counts, twin.class_counts);
+            assert!(map.transform.origin.distance(twin.transform.origin) < 1e-6, "{:?}", map.transform);
+            assert!((map.transform.column_step - twin.transform.column_step).norm() < 1e-9);
+            assert!((map.transform.row_step - twin.transform.row_step).norm() < 1e-9);
+            for (c, r) in [(3.0, 5.0), (200.0, 100.0), (649.0, 159.0), (650.0, 159.0), (2.0, 5.0)] {
+                let p = twin.transform.pixel_to_ned(c, r);
+                assert_eq!(map.structure_at(p), twin.structure_at(p), "pixel {c},{r}");
+            }
+            assert!(map.structure_at(twin.transform.pixel_to_ned(3.0, 5.0)));
+        }
+        // Without georeference tags: a clear error naming the file.
+        let plain = dir.join("plain.tif");
+        let mut enc = tiff::encoder::TiffEncoder::new(std::fs::File::create(&plain).unwrap()).unwrap();
+        enc.write_image::<tiff::encoder::colortype::RGB8>(mask.width(), mask.height(), mask.as_raw()).unwrap();
+        let e = OverheadMap::load(&plain, georef(), &MaskColours::default()).unwrap_err().to_string();
+        assert!(e.contains("plain.tif") && e.contains("not georeferenced"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
