@@ -3,11 +3,15 @@
 fly-through-lr and fly-through-rl in val-marina), proposed (OI factors) against the baseline
 anchored at the same perturbed initial fix, on the same recordings.
 
-    python3 benches/fly_through_table.py [--work DIR] [--config SLAM.toml] [--seeds 0,1,2,3]
+    python3 benches/fly_through_table.py [--work DIR] [--config SLAM.toml] [--seeds 0,1,2,3] [--outlines]
 
 Recordings are simulated once into DIR (default out/fly-through-table) and reused. Prints one
 row per run and the means, from each run's report.json (`slam_metrics`: relative to the first
 keyframe, as the paper's Table I; `slam_absolute_metrics`: in the map frame).
+
+With --outlines the proposed method uses the mask rasterised from the simulator's
+`outlines.geojson` (the structures' footprints, as an OpenStreetMap export gives them) instead of
+the segmented overhead image's mask (`map-outlines.toml` is written beside `map.toml`).
 
 "fix floor" is what the paper's metric gives a perfect map-frame estimate whose first keyframe
 keeps the initial fix's error (the fix's offset and heading error turn the whole track about
@@ -65,15 +69,27 @@ def fix_floor(d):
     return sum(errs) / len(errs)
 
 
-def one(work, trajectory, seed, config):
+def outlines_map(d):
+    """map.toml with the mask replaced by the rasterised outlines."""
+    lines = [l for l in open(os.path.join(d, "map.toml")) if not l.startswith(("overhead_mask", "overhead_image"))]
+    body = "".join(lines)
+    # Top-level keys must precede the tables: put [outlines] last.
+    body += '\n[outlines]\nfile = "outlines.geojson"\nresolution_m = 0.1\nwidth_m = 1.0\n'
+    path = os.path.join(d, "map-outlines.toml")
+    open(path, "w").write(body)
+    return path
+
+
+def one(work, trajectory, seed, config, outlines=False):
     d = os.path.join(work, f"{trajectory}-{seed}")
-    if not os.path.exists(os.path.join(d, "mission.oisrec")):
+    if not all(os.path.exists(os.path.join(d, f)) for f in ("mission.oisrec", "outlines.geojson")):
         run([OISLAM, "sim", "--world", "val-marina", "--trajectory", trajectory, "--seed", str(seed), "--out", d])
     extra = ["--config", config] if config else []
     out = {}
     for method, flags in (("proposed", []), ("baseline", ["--no-oi"])):
         o = os.path.join(d, method)
-        run([OISLAM, "slam", os.path.join(d, "mission.oisrec"), "--map", os.path.join(d, "map.toml"), *flags, *extra, "--out", o])
+        m = outlines_map(d) if outlines and method == "proposed" else os.path.join(d, "map.toml")
+        run([OISLAM, "slam", os.path.join(d, "mission.oisrec"), "--map", m, *flags, *extra, "--out", o])
         out[method] = json.load(open(os.path.join(o, "report.json")))
     out["floor"] = fix_floor(d)
     return trajectory, seed, out
@@ -85,11 +101,12 @@ def main():
     ap.add_argument("--config")
     ap.add_argument("--seeds", default="0,1,2,3")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--outlines", action="store_true")
     a = ap.parse_args()
     seeds = [int(s) for s in a.seeds.split(",")]
     jobs = [(t, s) for t in ("fly-through-lr", "fly-through-rl") for s in seeds]
     with concurrent.futures.ThreadPoolExecutor(a.jobs) as pool:
-        rows = list(pool.map(lambda j: one(a.work, j[0], j[1], a.config), jobs))
+        rows = list(pool.map(lambda j: one(a.work, j[0], j[1], a.config, a.outlines), jobs))
     cols = ["rel MAE m", "rel RMSE m", "yaw MAE deg", "map MAE m", "OI accepted", "fix floor m"]
     print("| mission | seed | " + " | ".join(c if c in ("OI accepted", "fix floor m") else f"{c} (P / B)" for c in cols) + " |")
     print("|---|---:|" + "---:|" * len(cols))
