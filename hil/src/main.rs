@@ -247,9 +247,40 @@ fn run(cli: Cli) -> Result<()> {
                 std::fs::write(&report, serde_json::to_string_pretty(&r)?)
                     .with_context(|| format!("writing {}", report.display()))?;
                 println!(
-                    "{:.0} s: {} SIM_STATE, {} pings, {} DVL reports; true track {:.2} m from the plan on average, {:.2} m at most",
-                    r.wall_s, r.sim_states, r.pings_sent, r.dvl_reports, r.cross_track_mean_m, r.cross_track_max_m
+                    "{:.0} s ({}): {} SIM_STATE, {} pings, {} DVL reports; EKF3 on external nav at {:?} s, armed at {:?} s after {} attempts",
+                    r.wall_s,
+                    r.ended,
+                    r.sim_states,
+                    r.pings_sent,
+                    r.dvl_reports,
+                    r.ekf_external_nav_s,
+                    r.armed_s,
+                    r.arm_attempts
                 );
+                println!(
+                    "progress {:.1} m of {:.1} m planned ({:.0} %), {:.2} m/s along the route (planned {:.2}); depth error {:.2} m; cross-track {:.2} m mean, {:.2} m max",
+                    r.progress_m,
+                    r.planned_m,
+                    100.0 * r.covered_share,
+                    r.along_track_speed_mps,
+                    r.planned_speed_mps,
+                    r.depth_error_mean_m,
+                    r.cross_track_mean_m,
+                    r.cross_track_max_m
+                );
+                println!(
+                    "EKF3 {:.2} m from the truth ({} positions), oislam {:.2} m ({} estimates); ATTITUDE yaw {:+.2} deg off SIM_STATE's on average ({:.2} deg mean absolute); {} EKF3 lane switches",
+                    r.ekf_error_mean_m,
+                    r.ekf_positions,
+                    r.estimate_error_mean_m,
+                    r.estimates,
+                    r.attitude_yaw_bias_deg,
+                    r.attitude_yaw_error_mean_deg,
+                    r.ekf_lane_switches
+                );
+                for f in &r.failures {
+                    println!("not flown as planned: {f}");
+                }
                 return Ok(());
             }
             SonarEmulator::new(world, &trajectory, config, speed).serve(&endpoints, &AtomicBool::new(false))?;

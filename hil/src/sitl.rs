@@ -2,10 +2,12 @@
 //! and its EKF; this supplies only what SITL does not simulate. It reads SITL's true state
 //! (SIM_STATE, positions from `lat_int`/`lon_int`: the float fields hold degE7 despite the
 //! spec), serves the emulated M750d for that pose, posts the DVL's VISION_POSITION_DELTA for
-//! it as the BlueOS extension does, and (with `--drive`) flies SITL along the trajectory in
-//! GUIDED mode with SET_POSITION_TARGET_LOCAL_NED, following a carrot that moves along the
-//! route at the planned speed. At the end it reports how far the true track stayed from the
-//! planned one.
+//! it as the BlueOS extension does, and (with `--drive`) is the pilot: it waits for EKF3 to say
+//! it uses external navigation, asks for GUIDED and arming until the heartbeat shows both, then
+//! flies a carrot along the route at the planned speed with SET_POSITION_TARGET_LOCAL_NED
+//! (position, velocity feed-forward and depth), and ends when the vehicle reaches the route's
+//! end or at the time limit. The report says how far the vehicle got, how fast, how well it held
+//! depth and the route, and how far EKF3 and oislam were from SITL's true pose.
 
 use crate::oculus::{Endpoints, SonarDevice, SonarFaults};
 use mavlink::dialects::ardupilotmega as mav;
@@ -32,28 +34,117 @@ const GCS: (u8, u8) = (255, 190);
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct FollowReport {
     pub wall_s: f64,
+    /// Why the run ended: "route flown", "time limit", "SITL closed the link" or "stopped".
+    pub ended: String,
     pub sim_states: u64,
     pub pings_sent: u64,
     pub dvl_reports: u64,
-    /// Distance of SITL's true position from the planned route, metres.
+    /// Seconds from the start until EKF3 said it uses external navigation, and until the
+    /// heartbeat showed GUIDED and armed; how many times arming was asked for.
+    pub ekf_external_nav_s: Option<f64>,
+    pub armed_s: Option<f64>,
+    pub arm_attempts: u32,
+    /// The route and how far along it the carrot (the plan) got by the end.
+    pub route_m: f64,
+    pub planned_m: f64,
+    /// How far along the route the vehicle got (furthest station of its true position), its
+    /// share of the planned distance, and its mean speed along the route against the plan.
+    pub progress_m: f64,
+    pub covered_share: f64,
+    /// Mean speeds along the route once armed: the vehicle's and the carrot's.
+    pub along_track_speed_mps: f64,
+    pub planned_speed_mps: f64,
+    /// Mean |true depth - planned depth| once armed and 20 s settled, metres.
+    pub depth_error_mean_m: f64,
+    /// Distance of SITL's true position from the planned route once armed, metres.
     pub cross_track_mean_m: f64,
     pub cross_track_max_m: f64,
+    /// "EKF3 lane switch" messages seen.
+    pub ekf_lane_switches: u32,
+    /// EKF3's LOCAL_POSITION_NED and oislam's VISION_POSITION_ESTIMATE (forwarded by SITL)
+    /// against SITL's true position, mean horizontal error in metres, and how many of each.
+    pub ekf_error_mean_m: f64,
+    pub ekf_positions: u64,
+    pub estimate_error_mean_m: f64,
+    pub estimates: u64,
+    /// ATTITUDE's yaw (what the companion dead-reckons with) against SIM_STATE's, mean signed
+    /// and mean absolute, degrees.
+    pub attitude_yaw_bias_deg: f64,
+    pub attitude_yaw_error_mean_deg: f64,
     /// What SITL said (e.g. "EKF3 IMU0 is using external nav data").
     pub status_texts: Vec<String>,
+    /// What of `tests/sitl.rs`'s bar the run failed (`failures()`, empty when it flew).
+    pub failures: Vec<String>,
+}
+
+impl FollowReport {
+    /// What a driven run failed of `tests/sitl.rs`'s bar (empty: it flew).
+    pub fn failures(&self) -> Vec<String> {
+        let mut f = Vec::new();
+        if self.ekf_external_nav_s.is_none() {
+            f.push("EKF3 never used external navigation".into());
+        }
+        if self.armed_s.is_none() {
+            f.push(format!("never armed in GUIDED ({} attempts)", self.arm_attempts));
+        }
+        if self.planned_m <= 0.0 || self.covered_share < 0.9 {
+            f.push(format!("covered {:.0} % of the planned {:.1} m", 100.0 * self.covered_share, self.planned_m));
+        }
+        if self.along_track_speed_mps < 0.8 * self.planned_speed_mps {
+            f.push(format!(
+                "along-track speed {:.2} m/s against the planned {:.2} m/s",
+                self.along_track_speed_mps, self.planned_speed_mps
+            ));
+        }
+        if self.depth_error_mean_m.is_nan() || self.depth_error_mean_m > 0.3 {
+            f.push(format!("depth error {:.2} m", self.depth_error_mean_m));
+        }
+        if self.cross_track_mean_m.is_nan() || self.cross_track_mean_m > 1.0 {
+            f.push(format!("cross-track error {:.2} m", self.cross_track_mean_m));
+        }
+        f
+    }
 }
 
 /// Distance from `p` to the polyline `route`.
 pub fn distance_to_route(p: Point2, route: &[Point2]) -> f64 {
-    route
-        .windows(2)
-        .map(|w| {
-            let (a, b) = (w[0], w[1]);
-            let ab = b - a;
-            let len2 = ab.x * ab.x + ab.y * ab.y;
-            let u = if len2 > 0.0 { (((p - a).x * ab.x + (p - a).y * ab.y) / len2).clamp(0.0, 1.0) } else { 0.0 };
-            p.distance(Point2::new(a.x + u * ab.x, a.y + u * ab.y))
-        })
-        .fold(f64::INFINITY, f64::min)
+    station_on_route(p, route).1
+}
+
+/// Where `p` projects onto the polyline `route`: the distance along it and the distance from it.
+pub fn station_on_route(p: Point2, route: &[Point2]) -> (f64, f64) {
+    station_near(p, route, None)
+}
+
+/// The same, looking only at the part of the route within `window.1` metres (along it) of the
+/// station `window.0`: a route that passes close to itself must not make progress jump.
+pub fn station_near(p: Point2, route: &[Point2], window: Option<(f64, f64)>) -> (f64, f64) {
+    let mut best = (0.0, f64::INFINITY);
+    let mut along = 0.0;
+    for w in route.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let ab = b - a;
+        let len = ab.norm();
+        let (lo, hi) = match window {
+            Some((s, half)) => {
+                (((s - half - along) / len.max(1e-9)).max(0.0), ((s + half - along) / len.max(1e-9)).min(1.0))
+            }
+            None => (0.0, 1.0),
+        };
+        if len > 0.0 && lo <= hi {
+            let u = (((p - a).x * ab.x + (p - a).y * ab.y) / (len * len)).clamp(lo, hi);
+            let d = p.distance(a + ab.scale(u));
+            if d < best.1 {
+                best = (along + u * len, d);
+            }
+        }
+        along += len;
+    }
+    best
+}
+
+fn route_length(route: &[Point2]) -> f64 {
+    route.windows(2).map(|w| w[0].distance(w[1])).sum()
 }
 
 /// SITL's true state as the simulator's vehicle state in the world's local frame.
@@ -119,31 +210,40 @@ pub fn follow(
     let mut sonar = SonarDevice::new(world.clone(), config.clone(), trajectory.depth_m);
     let mut carrot = Vehicle::new(trajectory, VehicleLimits::default());
     let route = trajectory.route();
-    let mut report = FollowReport::default();
-    let mut cross = Vec::new();
+    let mut report = FollowReport { route_m: route_length(&route), ..FollowReport::default() };
+    let (mut cross, mut depth_errors, mut ekf_errors, mut estimate_errors) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut state: Option<VehicleState> = None;
+    let mut truth_ned: Option<Point2> = None;
+    let (mut true_yaw, mut yaw_errors): (Option<f64>, Vec<f64>) = (None, Vec::new());
+    // Stations along the route of the vehicle and of the carrot, tracked continuously.
+    let (mut vehicle_station, mut carrot_station) = (0.0, 0.0);
     let mut samples = Vec::new();
     let start = Instant::now();
-    let (mut next_heartbeat, mut next_target, mut carrot_t) = (0.0, 0.0, 0.0);
+    let (mut next_heartbeat, mut next_target, mut next_arm, mut carrot_t) = (0.0, 0.0, 0.0, 0.0);
     let mut buf = vec![0u8; 1 << 16];
     let mut out = Vec::new();
     let target = 1u8;
-    // SIM_STATE at 50 Hz.
-    out.extend(
-        enc.encode_message(GCS, &command(target, mav::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [108.0, 20_000.0, 0.0])),
-    );
-    if drive {
-        // MAV_MODE_FLAG_CUSTOM_MODE_ENABLED with ArduSub's mode number.
-        out.extend(
-            enc.encode_message(GCS, &command(target, mav::MavCmd::MAV_CMD_DO_SET_MODE, [1.0, SUB_GUIDED as f32, 0.0])),
-        );
-        out.extend(
-            enc.encode_message(GCS, &command(target, mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0])),
-        );
+    // SIM_STATE at 50 Hz, EKF3's LOCAL_POSITION_NED and ATTITUDE at 10 Hz.
+    for (id, us) in [(108.0, 20_000.0), (32.0, 100_000.0), (30.0, 100_000.0)] {
+        out.extend(enc.encode_message(GCS, &command(target, mav::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [id, us, 0.0])));
     }
     let end = duration_s.unwrap_or(f64::INFINITY);
-    while !stop.load(Ordering::Relaxed) && !carrot.finished() && start.elapsed().as_secs_f64() < end {
+    let last = route.last().copied().unwrap_or_default();
+    report.ended = "stopped".into();
+    loop {
         let t = start.elapsed().as_secs_f64();
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        if t >= end {
+            report.ended = "time limit".into();
+            break;
+        }
+        if drive && carrot.finished() && state.is_some_and(|s| s.pose.translation().distance(last) < 2.0) {
+            report.ended = "route flown".into();
+            break;
+        }
         if t >= next_heartbeat {
             next_heartbeat = t + 1.0;
             out.extend(enc.encode_message(
@@ -159,22 +259,81 @@ pub fn follow(
             ));
         }
         match link.read(&mut buf) {
-            Ok(0) => break,
+            Ok(0) => {
+                report.ended = "SITL closed the link".into();
+                break;
+            }
             Ok(n) => framer.push(&buf[..n]),
             Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
             Err(e) => return Err(e),
         }
-        while let Some((_, m)) = framer.next_message() {
+        while let Some((header, m)) = framer.next_message() {
             match m {
                 mav::MavMessage::SIM_STATE(s) => {
                     report.sim_states += 1;
                     let v = vehicle_state(&world, &s, t);
-                    cross.push(distance_to_route(v.pose.translation(), &route));
+                    truth_ned = Some(world.georef.geodetic_to_ned(s.lat_int as f64 * 1e-7, s.lon_int as f64 * 1e-7));
+                    true_yaw = Some(s.yaw as f64);
+                    if report.armed_s.is_some() {
+                        let (station, off) = station_near(v.pose.translation(), &route, Some((vehicle_station, 10.0)));
+                        vehicle_station = station;
+                        report.progress_m = report.progress_m.max(station);
+                        cross.push(off);
+                        if report.armed_s.is_some_and(|a| t - a > 20.0) {
+                            depth_errors.push((v.depth - trajectory.depth_m).abs());
+                        }
+                    }
                     state = Some(v);
                 }
-                mav::MavMessage::STATUSTEXT(s) => report.status_texts.push(s.text.to_str().unwrap_or("").to_string()),
+                mav::MavMessage::HEARTBEAT(h) if header.system_id == target as u32 && header.component_id == 1 => {
+                    let armed = h.base_mode.contains(mav::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                    if armed && h.custom_mode == SUB_GUIDED && report.armed_s.is_none() {
+                        report.armed_s = Some(t);
+                    }
+                }
+                mav::MavMessage::LOCAL_POSITION_NED(p) if header.system_id == target as u32 => {
+                    if let Some(tr) = truth_ned {
+                        report.ekf_positions += 1;
+                        ekf_errors.push(Point2::new(p.x as f64, p.y as f64).distance(tr));
+                    }
+                }
+                mav::MavMessage::ATTITUDE(a) if header.system_id == target as u32 => {
+                    if let Some(y) = true_yaw {
+                        let d = a.yaw as f64 - y;
+                        yaw_errors.push(d.sin().atan2(d.cos()).to_degrees());
+                    }
+                }
+                mav::MavMessage::VISION_POSITION_ESTIMATE(v) => {
+                    if let Some(tr) = truth_ned {
+                        report.estimates += 1;
+                        estimate_errors.push(Point2::new(v.x as f64, v.y as f64).distance(tr));
+                    }
+                }
+                mav::MavMessage::STATUSTEXT(s) => {
+                    let text = s.text.to_str().unwrap_or("").to_string();
+                    if text.contains("using external nav") && report.ekf_external_nav_s.is_none() {
+                        report.ekf_external_nav_s = Some(t);
+                    }
+                    if text.contains("lane switch") {
+                        report.ekf_lane_switches += 1;
+                    }
+                    report.status_texts.push(text);
+                }
                 _ => {}
             }
+        }
+        // GUIDED needs a position and arming a healthy VisOdom: ask once EKF3 navigates on
+        // the estimates, and again (backing off) until the heartbeat shows both.
+        if drive && report.ekf_external_nav_s.is_some() && report.armed_s.is_none() && t >= next_arm {
+            report.arm_attempts += 1;
+            next_arm = t + (2.0 * report.arm_attempts as f64).min(8.0);
+            out.extend(enc.encode_message(
+                GCS,
+                &command(target, mav::MavCmd::MAV_CMD_DO_SET_MODE, [1.0, SUB_GUIDED as f32, 0.0]),
+            ));
+            out.extend(
+                enc.encode_message(GCS, &command(target, mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0])),
+            );
         }
         if let Some(s) = state {
             // The DVL for the true motion, as the BlueOS extension posts it.
@@ -187,18 +346,22 @@ pub fn follow(
             }
             report.pings_sent += sonar.turn(t, &s, sonar_endpoints, SonarFaults::default())?.pings_sent as u64;
         }
-        if drive && state.is_some() {
-            while carrot_t < t {
+        if let Some(armed) = report.armed_s.filter(|_| drive) {
+            // The carrot starts when the vehicle is armed.
+            while carrot_t < t - armed {
                 carrot.step(config.step_s);
                 carrot_t += config.step_s;
             }
+            carrot_station = station_near(carrot.state.pose.translation(), &route, Some((carrot_station, 10.0))).0;
             if t >= next_target {
                 next_target = t + 0.25;
-                let ned = world.georef.local_to_ned(carrot.state.pose.translation());
-                let ignore = mav::PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
-                    | mav::PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
-                    | mav::PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE
-                    | mav::PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+                let c = carrot.state;
+                let ned = world.georef.local_to_ned(c.pose.translation());
+                let heading = c.pose.yaw + heading_offset;
+                // Velocity feed-forward: GUIDED then tracks the moving target instead of
+                // restarting a trajectory to each new position.
+                let v = Point2::new(c.surge, c.sway).rotate(heading);
+                let ignore = mav::PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
                     | mav::PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
                     | mav::PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE
                     | mav::PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE;
@@ -209,7 +372,10 @@ pub fn follow(
                         x: ned.x as f32,
                         y: ned.y as f32,
                         z: trajectory.depth_m as f32,
-                        yaw: (carrot.state.pose.yaw + heading_offset) as f32,
+                        vx: v.x as f32,
+                        vy: v.y as f32,
+                        vz: 0.0,
+                        yaw: heading as f32,
                         type_mask: ignore,
                         target_system: target,
                         target_component: 1,
@@ -231,9 +397,25 @@ pub fn follow(
         std::thread::sleep(Duration::from_millis(2));
     }
     report.wall_s = start.elapsed().as_secs_f64();
-    if !cross.is_empty() {
-        report.cross_track_mean_m = cross.iter().sum::<f64>() / cross.len() as f64;
-        report.cross_track_max_m = cross.iter().cloned().fold(0.0, f64::max);
+    let mean = |v: &[f64]| if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 };
+    report.cross_track_mean_m = mean(&cross);
+    report.cross_track_max_m = cross.iter().cloned().fold(0.0, f64::max);
+    report.depth_error_mean_m = mean(&depth_errors);
+    report.ekf_error_mean_m = mean(&ekf_errors);
+    report.estimate_error_mean_m = mean(&estimate_errors);
+    report.attitude_yaw_bias_deg = mean(&yaw_errors);
+    report.attitude_yaw_error_mean_deg = mean(&yaw_errors.iter().map(|e| e.abs()).collect::<Vec<_>>());
+    if let Some(armed) = report.armed_s {
+        let flown = report.wall_s - armed;
+        report.planned_m = carrot_station;
+        report.covered_share = if report.planned_m > 0.0 { report.progress_m / report.planned_m } else { 0.0 };
+        if flown > 0.0 {
+            report.along_track_speed_mps = report.progress_m / flown;
+            report.planned_speed_mps = report.planned_m / flown;
+        }
+    }
+    if drive {
+        report.failures = report.failures();
     }
     Ok(report)
 }
@@ -268,5 +450,41 @@ mod tests {
         let route = [Point2::new(0.0, 0.0), Point2::new(10.0, 0.0)];
         assert!((distance_to_route(Point2::new(5.0, 2.0), &route) - 2.0).abs() < 1e-12);
         assert!((distance_to_route(Point2::new(13.0, 4.0), &route) - 5.0).abs() < 1e-12);
+        let bent = [Point2::new(0.0, 0.0), Point2::new(10.0, 0.0), Point2::new(10.0, 10.0)];
+        let (station, off) = station_on_route(Point2::new(11.0, 4.0), &bent);
+        assert!((station - 14.0).abs() < 1e-12 && (off - 1.0).abs() < 1e-12);
+        // Out and back along the same line: near the start, the way back is not the progress.
+        let back = [Point2::new(0.0, 0.0), Point2::new(10.0, 0.0), Point2::new(0.0, 0.5)];
+        assert!(station_near(Point2::new(1.0, 0.3), &back, Some((0.5, 5.0))).0 < 2.0);
+        assert!(station_near(Point2::new(1.0, 0.3), &back, Some((18.0, 5.0))).0 > 17.0);
+    }
+
+    #[test]
+    fn a_vehicle_that_never_moved_fails_and_one_that_flew_passes() {
+        let flew = FollowReport {
+            ekf_external_nav_s: Some(20.0),
+            armed_s: Some(24.0),
+            planned_m: 60.0,
+            progress_m: 58.0,
+            covered_share: 58.0 / 60.0,
+            along_track_speed_mps: 0.48,
+            planned_speed_mps: 0.5,
+            depth_error_mean_m: 0.1,
+            cross_track_mean_m: 0.4,
+            ..FollowReport::default()
+        };
+        assert!(flew.failures().is_empty(), "{:?}", flew.failures());
+        // What the old follower gave: the EKF on the estimates, the vehicle disarmed at its start.
+        let parked = FollowReport {
+            ekf_external_nav_s: Some(20.0),
+            planned_speed_mps: 0.5,
+            depth_error_mean_m: f64::NAN,
+            cross_track_mean_m: f64::NAN,
+            ..FollowReport::default()
+        };
+        let f = parked.failures();
+        assert!(f.iter().any(|m| m.contains("never armed")) && f.iter().any(|m| m.contains("covered")), "{f:?}");
+        let crept = FollowReport { along_track_speed_mps: 0.12, covered_share: 0.25, ..flew };
+        assert_eq!(crept.failures().len(), 2, "{:?}", crept.failures());
     }
 }

@@ -34,6 +34,7 @@ fn follower_drives_a_sitl_stand_in_along_the_route() {
         let t0 = Instant::now();
         let mut buf = vec![0u8; 1 << 16];
         let mut last = Instant::now();
+        let (mut said_ekf, mut last_heartbeat) = (false, Instant::now());
         while t0.elapsed() < Duration::from_secs(8) {
             match link.read(&mut buf) {
                 Ok(0) => break,
@@ -45,6 +46,38 @@ fn follower_drives_a_sitl_stand_in_along_the_route() {
                     target = Some(Point2::new(p.x as f64, p.y as f64));
                 }
                 heard.push((h.system_id, m));
+            }
+            // As SITL: EKF3 on the estimates after half a second; armed in GUIDED once asked.
+            if !said_ekf && t0.elapsed() > Duration::from_millis(500) {
+                said_ekf = true;
+                let text = mav::MavMessage::STATUSTEXT(mav::STATUSTEXT_DATA {
+                    severity: mav::MavSeverity::MAV_SEVERITY_INFO,
+                    text: {
+                        let mut b = [0u8; 50];
+                        let t = b"EKF3 IMU0 is using external nav data";
+                        b[..t.len()].copy_from_slice(t);
+                        b.into()
+                    },
+                    id: 0,
+                    chunk_seq: 0,
+                });
+                let _ = link.write_all(&enc.encode_message((1, 1), &text));
+            }
+            let asked_to_arm = heard.iter().any(|(_, m)| {
+                matches!(m, mav::MavMessage::COMMAND_LONG(l) if l.command == mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)
+            });
+            if asked_to_arm && last_heartbeat.elapsed() >= Duration::from_millis(200) {
+                last_heartbeat = Instant::now();
+                let hb = mav::MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA {
+                    custom_mode: 4,
+                    mavtype: mav::MavType::MAV_TYPE_SUBMARINE,
+                    autopilot: mav::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    base_mode: mav::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+                        | mav::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                    system_status: mav::MavState::MAV_STATE_ACTIVE,
+                    mavlink_version: 3,
+                });
+                let _ = link.write_all(&enc.encode_message((1, 1), &hb));
             }
             if last.elapsed() >= Duration::from_millis(20) {
                 let dt = last.elapsed().as_secs_f64();
@@ -103,4 +136,7 @@ fn follower_drives_a_sitl_stand_in_along_the_route() {
     assert!((25..=40).contains(&dvl), "{dvl} DVL reports in 7 s");
     assert!(report.sim_states > 200, "{report:?}");
     assert!(report.cross_track_mean_m < 1.0, "{report:?}");
+    // The pilot armed only after EKF3 said it navigates on the estimates, and saw it armed.
+    let (ekf, armed) = (report.ekf_external_nav_s.unwrap(), report.armed_s.unwrap());
+    assert!(ekf <= armed && report.arm_attempts >= 1, "{report:?}");
 }
