@@ -797,6 +797,9 @@ fn record_info(recording: &Path) -> Result<()> {
     if let Some(f) = first {
         println!("time span {:.3} s", (last - f) as f64 * 1e-9);
     }
+    if let Some(text) = oislam::record::damage_summary(reader.damage()) {
+        println!("{text}");
+    }
     if let Some(off) = reader.truncated_tail {
         println!(
             "the last record is cut off at byte {off} (the recording was interrupted); everything before it is intact"

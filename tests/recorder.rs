@@ -75,3 +75,100 @@ fn a_full_disk_is_reported_and_recording_stops_without_a_panic() {
         Recorder::create(std::path::Path::new("/nonexistent-dir/x.oisrec"), 0, Default::default(), 1.0).err().unwrap();
     assert!(e.to_string().contains("/nonexistent-dir/x.oisrec"), "{e}");
 }
+
+mod damage {
+    //! A recording damaged in the middle (a failing card, a bad copy) loses only the records the
+    //! damage touches: the reader skips them and resynchronises on the next record that checks.
+    use oislam::record::{RecordReader, RecordWriter, Stream};
+    use proptest::prelude::*;
+
+    /// A recording of `n` records of varied lengths, and where each record starts and ends.
+    fn recording(n: usize, seed: u64) -> (Vec<u8>, Vec<(usize, usize)>, Vec<Vec<u8>>) {
+        let mut bytes = Vec::new();
+        let mut payloads = Vec::new();
+        let mut w = RecordWriter::new(&mut bytes, "damage", 0, serde_json::Map::new()).unwrap();
+        let mut x = seed | 1;
+        for i in 0..n {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let len = (x % 700) as usize;
+            let p: Vec<u8> = (0..len).map(|k| (k as u64 ^ x) as u8).collect();
+            w.write(if i % 3 == 0 { Stream::Mavlink } else { Stream::OculusTcp }, i as u64 * 1000, &p).unwrap();
+            payloads.push(p);
+        }
+        drop(w);
+        // Records are laid end to end after the header: walk back from the end.
+        let mut spans = Vec::new();
+        let mut end = bytes.len();
+        for p in payloads.iter().rev() {
+            let start = end - 20 - p.len();
+            spans.push((start, end));
+            end = start;
+        }
+        spans.reverse();
+        (bytes, spans, payloads)
+    }
+
+    fn read(bytes: &[u8]) -> (Vec<(u64, Vec<u8>)>, RecordReader<&[u8]>) {
+        let mut r = RecordReader::new(bytes, "damaged.oisrec");
+        let mut out = Vec::new();
+        while let Some(rec) = r.next_record().unwrap() {
+            out.push((rec.t_ns, rec.payload));
+        }
+        (out, r)
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        #[test]
+        fn flipped_bytes_lose_only_the_records_they_touch(
+            seed in any::<u64>(),
+            flips in proptest::collection::vec((any::<prop::sample::Index>(), 1u8..=255), 1..6),
+        ) {
+            let (mut bytes, spans, payloads) = recording(60, seed);
+            let first = spans[0].0;
+            let mut touched = std::collections::BTreeSet::new();
+            for (at, mask) in &flips {
+                let pos = first + at.index(bytes.len() - first);
+                bytes[pos] ^= mask;
+                touched.insert(spans.iter().position(|(s, e)| (*s..*e).contains(&pos)).unwrap());
+            }
+            let (got, r) = read(&bytes);
+            let kept: Vec<(u64, Vec<u8>)> = (0..payloads.len())
+                .filter(|i| !touched.contains(i))
+                .map(|i| (i as u64 * 1000, payloads[i].clone()))
+                .collect();
+            // Every untouched record comes back, in order; nothing is invented.
+            let mut it = got.iter();
+            for k in &kept {
+                prop_assert!(it.any(|g| g == k), "record at t {} lost; touched {touched:?}", k.0);
+            }
+            prop_assert!(got.iter().all(|g| payloads[(g.0 / 1000) as usize] == g.1));
+            let skipped: u64 = r.damage().iter().map(|d| d.bytes).sum();
+            prop_assert!(skipped > 0 || got.len() == payloads.len());
+        }
+    }
+
+    #[test]
+    fn a_cut_off_tail_is_still_the_end_and_not_damage() {
+        let (bytes, spans, _) = recording(20, 7);
+        let cut = spans[19].0 + 25;
+        let (got, r) = read(&bytes[..cut]);
+        assert_eq!(got.len(), 19);
+        assert!(r.damage().is_empty(), "{:?}", r.damage());
+        assert_eq!(r.truncated_tail, Some(spans[19].0 as u64));
+    }
+
+    #[test]
+    fn a_length_made_huge_by_the_damage_loses_one_record() {
+        let (mut bytes, spans, _) = recording(20, 9);
+        // Record 5's length field: its top byte set, a length of about 16 MiB the file never holds.
+        bytes[spans[5].0 + 15] = 0x01;
+        let (got, r) = read(&bytes);
+        assert_eq!(got.len(), 19, "{:?}", r.damage());
+        assert_eq!(r.damage()[0].offset, spans[5].0 as u64);
+        assert!(r.truncated_tail.is_none());
+    }
+}

@@ -216,8 +216,8 @@ pub fn follow(
     let mut state: Option<VehicleState> = None;
     let mut truth_ned: Option<Point2> = None;
     let (mut true_yaw, mut yaw_errors): (Option<f64>, Vec<f64>) = (None, Vec::new());
-    // Stations along the route of the vehicle and of the carrot, tracked continuously.
-    let (mut vehicle_station, mut carrot_station) = (0.0, 0.0);
+    // The carrot's station along the route, tracked continuously.
+    let mut carrot_station = 0.0;
     let mut samples = Vec::new();
     let start = Instant::now();
     let (mut next_heartbeat, mut next_target, mut next_arm, mut carrot_t) = (0.0, 0.0, 0.0, 0.0);
@@ -275,8 +275,8 @@ pub fn follow(
                     truth_ned = Some(world.georef.geodetic_to_ned(s.lat_int as f64 * 1e-7, s.lon_int as f64 * 1e-7));
                     true_yaw = Some(s.yaw as f64);
                     if report.armed_s.is_some() {
-                        let (station, off) = station_near(v.pose.translation(), &route, Some((vehicle_station, 10.0)));
-                        vehicle_station = station;
+                        // Near the plan: within 30 m of the carrot's station along the route.
+                        let (station, off) = station_near(v.pose.translation(), &route, Some((carrot_station, 30.0)));
                         report.progress_m = report.progress_m.max(station);
                         cross.push(off);
                         if report.armed_s.is_some_and(|a| t - a > 20.0) {

@@ -86,6 +86,7 @@ pub fn replay_file(
                 .by_ref()
                 .map(|r| r.map(|r| Imported { stream: r.stream, t_ns: r.t_ns, bytes: r.payload, offset: r.offset }));
             let mut replay = replay_records(records, config, clock, progress);
+            replay.run.warnings.extend(crate::record::damage_summary(reader.damage()));
             if let Some(off) = reader.truncated_tail {
                 replay
                     .run

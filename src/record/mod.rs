@@ -12,15 +12,16 @@
 //! from the autopilot link, 2 Oculus TCP bytes, 3 Oculus UDP status datagrams (one datagram per
 //! record), 4 simulator ground truth ([`GroundTruth`], simulation only). The metadata JSON
 //! holds `created_unix_ns`, `tool` and free-form keys (world, seed, ...). A reader streams in
-//! constant memory, treats a cut-off last record as the end (a power cut), and reports any
-//! other damage with its byte offset.
+//! constant memory, treats a cut-off last record as the end (a power cut), and skips a damaged
+//! record (a failing card, a bad copy): it resynchronises on the next record whose header and
+//! CRC check and reports the skipped bytes with their offsets.
 
 pub mod import;
 mod reader;
 mod recorder;
 mod writer;
 
-pub use reader::{Record, RecordDecoder, RecordReader};
+pub use reader::{DamagedRange, Record, RecordDecoder, RecordReader, damage_summary};
 pub use recorder::Recorder;
 pub use writer::RecordWriter;
 
@@ -66,8 +67,6 @@ pub enum RecordError {
     UnsupportedVersion { path: String, version: u16 },
     #[error("{path}: header is damaged: {reason}")]
     BadHeader { path: String, reason: String },
-    #[error("{path}: corrupt record at byte offset {offset}: {reason}")]
-    Corrupt { path: String, offset: u64, reason: String },
     #[error("{path}: {reason}")]
     Unreadable { path: String, reason: String },
 }

@@ -13,7 +13,32 @@ pub struct Record {
     pub offset: u64,
 }
 
-/// Decodes a recording from bytes pushed in any chunking.
+/// A stretch of the file skipped as damaged: where it starts and how long it is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct DamagedRange {
+    pub offset: u64,
+    pub bytes: u64,
+}
+
+/// What was skipped, in words for a report: `None` when nothing was.
+pub fn damage_summary(damage: &[DamagedRange]) -> Option<String> {
+    damage.first()?;
+    let bytes: u64 = damage.iter().map(|d| d.bytes).sum();
+    let at: Vec<String> = damage.iter().take(5).map(|d| format!("{} ({} bytes)", d.offset, d.bytes)).collect();
+    Some(
+        format!(
+            "skipped {bytes} damaged bytes in {} place(s), reading on after each: at byte {}{}",
+            damage.len(),
+            at.join(", "),
+            if damage.len() > 5 { ", ..." } else { "" }
+        )
+        .to_string(),
+    )
+}
+
+/// Decodes a recording from bytes pushed in any chunking. A damaged record (bad sync, stream,
+/// length or CRC) is skipped: decoding resynchronises on the next record whose header and CRC
+/// check, and the skipped bytes are kept in `damage`.
 #[derive(Debug)]
 pub struct RecordDecoder {
     buf: Vec<u8>,
@@ -21,11 +46,48 @@ pub struct RecordDecoder {
     offset: u64,
     metadata: Option<serde_json::Map<String, serde_json::Value>>,
     path: String,
+    /// Skipped ranges, adjacent skips merged, in file order.
+    pub damage: Vec<DamagedRange>,
 }
 
 impl RecordDecoder {
     pub fn new(path: &str) -> Self {
-        Self { buf: Vec::new(), start: 0, offset: 0, metadata: None, path: path.into() }
+        Self { buf: Vec::new(), start: 0, offset: 0, metadata: None, path: path.into(), damage: Vec::new() }
+    }
+
+    /// Skips `n` damaged bytes.
+    fn skip(&mut self, n: usize) {
+        match self.damage.last_mut() {
+            Some(d) if d.offset + d.bytes == self.offset => d.bytes += n as u64,
+            _ => self.damage.push(DamagedRange { offset: self.offset, bytes: n as u64 }),
+        }
+        self.take(n);
+    }
+
+    /// Skips the damaged record at the front: up to the next sync word after its first byte
+    /// (or all but a last byte that may start one).
+    fn resynchronise(&mut self) {
+        let a = self.avail();
+        let sync = SYNC.to_le_bytes();
+        let next = a.windows(2).skip(1).position(|w| w == sync).map(|p| p + 1);
+        let n = next.unwrap_or(a.len().saturating_sub(1).max(1));
+        self.skip(n.min(a.len()));
+    }
+
+    /// At the end of the input: the bytes left do not form a record. If a record that checks
+    /// follows somewhere in them, the front is damage and decoding goes on (true); otherwise
+    /// they are a cut-off last record (false).
+    pub fn resynchronise_at_end(&mut self) -> bool {
+        let a = self.avail();
+        let sync = SYNC.to_le_bytes();
+        let found = (1..a.len().saturating_sub(1)).find(|&p| a[p..p + 2] == sync && record_checks(&a[p..]));
+        match found {
+            Some(p) => {
+                self.skip(p);
+                true
+            }
+            None => false,
+        }
     }
 
     pub fn push(&mut self, bytes: &[u8]) {
@@ -52,10 +114,6 @@ impl RecordDecoder {
 
     pub fn metadata(&self) -> Option<&serde_json::Map<String, serde_json::Value>> {
         self.metadata.as_ref()
-    }
-
-    fn corrupt(&self, reason: String) -> RecordError {
-        RecordError::Corrupt { path: self.path.clone(), offset: self.offset, reason }
     }
 
     /// Parses the header once enough bytes are in. `Ok(false)`: need more.
@@ -94,42 +152,57 @@ impl RecordDecoder {
         Ok(true)
     }
 
-    /// The next record, or `Ok(None)` when more bytes are needed.
+    /// The next record, or `Ok(None)` when more bytes are needed. Damaged records are skipped
+    /// (see `damage`); only a bad file header is an error.
     pub fn next_record(&mut self) -> Result<Option<Record>, RecordError> {
         if self.metadata.is_none() && !self.header()? {
             return Ok(None);
         }
-        let a = self.avail();
-        if a.len() < RECORD_HEADER_LEN {
-            return Ok(None);
+        loop {
+            let a = self.avail();
+            if a.len() < RECORD_HEADER_LEN {
+                return Ok(None);
+            }
+            let Some((stream, t_ns, total)) = record_header(a) else {
+                self.resynchronise();
+                continue;
+            };
+            if a.len() < total {
+                return Ok(None);
+            }
+            if !record_checks(a) {
+                self.resynchronise();
+                continue;
+            }
+            let rec = Record { stream, t_ns, payload: a[RECORD_HEADER_LEN..total].to_vec(), offset: self.offset };
+            self.take(total);
+            return Ok(Some(rec));
         }
-        let sync = u16::from_le_bytes([a[0], a[1]]);
-        if sync != SYNC {
-            return Err(self.corrupt(format!("expected record sync 0x{SYNC:04x}, found 0x{sync:04x}")));
-        }
-        let Some(stream) = Stream::from_u8(a[2]) else {
-            return Err(self.corrupt(format!("unknown stream id {}", a[2])));
-        };
-        let t_ns = u64::from_le_bytes(a[4..12].try_into().expect("8 bytes"));
-        let len = u32::from_le_bytes(a[12..16].try_into().expect("4 bytes"));
-        if len > MAX_RECORD_LEN {
-            return Err(self.corrupt(format!("record length {len} exceeds {MAX_RECORD_LEN}")));
-        }
-        let crc = u32::from_le_bytes(a[16..20].try_into().expect("4 bytes"));
-        let total = RECORD_HEADER_LEN + len as usize;
-        if a.len() < total {
-            return Ok(None);
-        }
-        let mut h = crc32fast::Hasher::new();
-        h.update(&a[2..16]);
-        h.update(&a[RECORD_HEADER_LEN..total]);
-        if h.finalize() != crc {
-            return Err(self.corrupt("CRC mismatch".into()));
-        }
-        let rec = Record { stream, t_ns, payload: a[RECORD_HEADER_LEN..total].to_vec(), offset: self.offset };
-        self.take(total);
-        Ok(Some(rec))
     }
+}
+
+/// Stream, time and whole length of the record header at the front of `a`, if it is one.
+fn record_header(a: &[u8]) -> Option<(Stream, u64, usize)> {
+    if a.len() < RECORD_HEADER_LEN || u16::from_le_bytes([a[0], a[1]]) != SYNC || a[3] != 0 {
+        return None;
+    }
+    let stream = Stream::from_u8(a[2])?;
+    let t_ns = u64::from_le_bytes(a[4..12].try_into().ok()?);
+    let len = u32::from_le_bytes(a[12..16].try_into().ok()?);
+    (len <= MAX_RECORD_LEN).then_some((stream, t_ns, RECORD_HEADER_LEN + len as usize))
+}
+
+/// Whether `a` starts with a whole record whose CRC checks.
+fn record_checks(a: &[u8]) -> bool {
+    let Some((_, _, total)) = record_header(a) else { return false };
+    if a.len() < total {
+        return false;
+    }
+    let crc = u32::from_le_bytes([a[16], a[17], a[18], a[19]]);
+    let mut h = crc32fast::Hasher::new();
+    h.update(&a[2..16]);
+    h.update(&a[RECORD_HEADER_LEN..total]);
+    h.finalize() == crc
 }
 
 /// Streams the records of a file in constant memory.
@@ -192,13 +265,18 @@ impl<R: Read> RecordReader<R> {
     }
 
     /// The next record; `Ok(None)` at the end of the file (also after a cut-off last record,
-    /// which sets `truncated_tail` to its offset).
+    /// which sets `truncated_tail` to its offset). Damaged records are skipped (`damage`).
     pub fn next_record(&mut self) -> Result<Option<Record>, RecordError> {
         loop {
             if let Some(r) = self.decoder.next_record()? {
                 return Ok(Some(r));
             }
             if self.eof {
+                // A length field made larger by the damage waits for bytes that never come:
+                // look for a whole record further on before calling the rest a cut-off tail.
+                if self.decoder.pending() > 0 && self.decoder.resynchronise_at_end() {
+                    continue;
+                }
                 if self.decoder.pending() > 0 {
                     self.truncated_tail = Some(self.decoder.offset);
                 }
@@ -206,6 +284,11 @@ impl<R: Read> RecordReader<R> {
             }
             self.fill()?;
         }
+    }
+
+    /// The ranges skipped as damaged so far.
+    pub fn damage(&self) -> &[DamagedRange] {
+        &self.decoder.damage
     }
 }
 

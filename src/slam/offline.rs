@@ -412,6 +412,7 @@ pub fn run_recording(
             }
         }
     }
+    warnings.extend(crate::record::damage_summary(reader.damage()));
     if let Some(off) = reader.truncated_tail {
         warnings.push(format!("the recording is cut off at byte {off}; everything before it was used"));
     }
