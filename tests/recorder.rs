@@ -82,8 +82,18 @@ mod damage {
     use oislam::record::{RecordReader, RecordWriter, Stream};
     use proptest::prelude::*;
 
-    /// A recording of `n` records of varied lengths, and where each record starts and ends.
-    fn recording(n: usize, seed: u64) -> (Vec<u8>, Vec<(usize, usize)>, Vec<Vec<u8>>) {
+    /// A recording's bytes, where each record starts and ends, and the payloads.
+    struct Recording {
+        bytes: Vec<u8>,
+        spans: Vec<(usize, usize)>,
+        payloads: Vec<Vec<u8>>,
+    }
+
+    /// Records read back: (time, payload).
+    type Read = Vec<(u64, Vec<u8>)>;
+
+    /// A recording of `n` records of varied lengths.
+    fn recording(n: usize, seed: u64) -> Recording {
         let mut bytes = Vec::new();
         let mut payloads = Vec::new();
         let mut w = RecordWriter::new(&mut bytes, "damage", 0, serde_json::Map::new()).unwrap();
@@ -107,10 +117,10 @@ mod damage {
             end = start;
         }
         spans.reverse();
-        (bytes, spans, payloads)
+        Recording { bytes, spans, payloads }
     }
 
-    fn read(bytes: &[u8]) -> (Vec<(u64, Vec<u8>)>, RecordReader<&[u8]>) {
+    fn read(bytes: &[u8]) -> (Read, RecordReader<&[u8]>) {
         let mut r = RecordReader::new(bytes, "damaged.oisrec");
         let mut out = Vec::new();
         while let Some(rec) = r.next_record().unwrap() {
@@ -127,7 +137,7 @@ mod damage {
             seed in any::<u64>(),
             flips in proptest::collection::vec((any::<prop::sample::Index>(), 1u8..=255), 1..6),
         ) {
-            let (mut bytes, spans, payloads) = recording(60, seed);
+            let Recording { mut bytes, spans, payloads } = recording(60, seed);
             let first = spans[0].0;
             let mut touched = std::collections::BTreeSet::new();
             for (at, mask) in &flips {
@@ -136,7 +146,7 @@ mod damage {
                 touched.insert(spans.iter().position(|(s, e)| (*s..*e).contains(&pos)).unwrap());
             }
             let (got, r) = read(&bytes);
-            let kept: Vec<(u64, Vec<u8>)> = (0..payloads.len())
+            let kept: Read = (0..payloads.len())
                 .filter(|i| !touched.contains(i))
                 .map(|i| (i as u64 * 1000, payloads[i].clone()))
                 .collect();
@@ -153,7 +163,7 @@ mod damage {
 
     #[test]
     fn a_cut_off_tail_is_still_the_end_and_not_damage() {
-        let (bytes, spans, _) = recording(20, 7);
+        let Recording { bytes, spans, .. } = recording(20, 7);
         let cut = spans[19].0 + 25;
         let (got, r) = read(&bytes[..cut]);
         assert_eq!(got.len(), 19);
@@ -163,7 +173,7 @@ mod damage {
 
     #[test]
     fn a_length_made_huge_by_the_damage_loses_one_record() {
-        let (mut bytes, spans, _) = recording(20, 9);
+        let Recording { mut bytes, spans, .. } = recording(20, 9);
         // Record 5's length field: its top byte set, a length of about 16 MiB the file never holds.
         bytes[spans[5].0 + 15] = 0x01;
         let (got, r) = read(&bytes);
