@@ -206,16 +206,19 @@ fn recordings_read_back_survive_a_cut_and_report_damage_with_offsets() {
     assert_eq!(read.len(), arrivals.len() - 1);
     assert_eq!(r.truncated_tail, Some(back.last().unwrap().offset));
 
-    // A flipped byte in the middle: an error naming the file and the record's offset.
+    // A flipped byte in the middle: that record is skipped, with its offset, and the rest reads.
     let mut bad = bytes.clone();
     let victim = &back[back.len() / 2];
     bad[victim.offset as usize + 25] ^= 0x40;
     let badp = dir.join("bad.oisrec");
     std::fs::write(&badp, &bad).unwrap();
-    let results: Vec<_> = RecordReader::open(&badp).unwrap().collect();
-    let err = results.last().unwrap().as_ref().unwrap_err().to_string();
-    assert!(err.contains("bad.oisrec") && err.contains(&format!("offset {}", victim.offset)), "{err}");
-    assert_eq!(results.len(), back.len() / 2 + 1);
+    let mut r = RecordReader::open(&badp).unwrap();
+    let results: Vec<_> = r.by_ref().map(|x| x.unwrap()).collect();
+    assert_eq!(results.len(), back.len() - 1);
+    assert!(results.iter().all(|x| x.offset != victim.offset));
+    assert_eq!(r.damage()[0].offset, victim.offset);
+    let said = oislam::record::damage_summary(r.damage()).unwrap();
+    assert!(said.contains(&format!("at byte {}", victim.offset)), "{said}");
 
     // Not a recording at all.
     std::fs::write(dir.join("x.oisrec"), b"hello").unwrap();
