@@ -269,13 +269,14 @@ fn run(cli: Cli) -> Result<()> {
                     r.cross_track_max_m
                 );
                 println!(
-                    "EKF3 {:.2} m from the truth ({} positions), oislam {:.2} m ({} estimates); ATTITUDE yaw {:+.2} deg off SIM_STATE's on average ({:.2} deg mean absolute); {} EKF3 lane switches",
+                    "EKF3 {:.2} m from the truth ({} positions), oislam {:.2} m ({} estimates); ATTITUDE yaw {:+.2} deg off SIM_STATE's on average ({:.2} deg mean absolute), SIM_STATE's yaw {:+.2} deg off its course; {} EKF3 lane switches",
                     r.ekf_error_mean_m,
                     r.ekf_positions,
                     r.estimate_error_mean_m,
                     r.estimates,
                     r.attitude_yaw_bias_deg,
                     r.attitude_yaw_error_mean_deg,
+                    r.sim_yaw_minus_course_deg,
                     r.ekf_lane_switches
                 );
                 for f in &r.failures {

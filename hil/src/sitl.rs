@@ -71,6 +71,9 @@ pub struct FollowReport {
     /// and mean absolute, degrees.
     pub attitude_yaw_bias_deg: f64,
     pub attitude_yaw_error_mean_deg: f64,
+    /// SIM_STATE's yaw against its own course over ground (atan2 of ve, vn) while moving faster
+    /// than 0.3 m/s, mean signed, degrees: which of the two headings agrees with the motion.
+    pub sim_yaw_minus_course_deg: f64,
     /// What SITL said (e.g. "EKF3 IMU0 is using external nav data").
     pub status_texts: Vec<String>,
     /// What of `tests/sitl.rs`'s bar the run failed (`failures()`, empty when it flew).
@@ -216,6 +219,7 @@ pub fn follow(
     let mut state: Option<VehicleState> = None;
     let mut truth_ned: Option<Point2> = None;
     let (mut true_yaw, mut yaw_errors): (Option<f64>, Vec<f64>) = (None, Vec::new());
+    let mut crab = Vec::new();
     // The carrot's station along the route, tracked continuously.
     let mut carrot_station = 0.0;
     let mut samples = Vec::new();
@@ -274,6 +278,10 @@ pub fn follow(
                     let v = vehicle_state(&world, &s, t);
                     truth_ned = Some(world.georef.geodetic_to_ned(s.lat_int as f64 * 1e-7, s.lon_int as f64 * 1e-7));
                     true_yaw = Some(s.yaw as f64);
+                    if (s.vn as f64).hypot(s.ve as f64) > 0.3 {
+                        let d = s.yaw as f64 - (s.ve as f64).atan2(s.vn as f64);
+                        crab.push(d.sin().atan2(d.cos()).to_degrees());
+                    }
                     if report.armed_s.is_some() {
                         // Near the plan: within 30 m of the carrot's station along the route.
                         let (station, off) = station_near(v.pose.translation(), &route, Some((carrot_station, 30.0)));
@@ -404,6 +412,7 @@ pub fn follow(
     report.ekf_error_mean_m = mean(&ekf_errors);
     report.estimate_error_mean_m = mean(&estimate_errors);
     report.attitude_yaw_bias_deg = mean(&yaw_errors);
+    report.sim_yaw_minus_course_deg = mean(&crab);
     report.attitude_yaw_error_mean_deg = mean(&yaw_errors.iter().map(|e| e.abs()).collect::<Vec<_>>());
     if let Some(armed) = report.armed_s {
         let flown = report.wall_s - armed;
