@@ -2,6 +2,8 @@
 //! recording it must give what `oislam slam` gives, bit for bit; a tlog with a raw Oculus dump
 //! as its sonar side replays too.
 
+mod common;
+
 use oislam::geometry::Point2;
 use oislam::record::{RecordWriter, Stream};
 use oislam::sim::mission::SIM_EPOCH_UNIX_NS;
@@ -125,4 +127,21 @@ fn replay_with_the_configured_map_gives_what_slam_with_the_map_gives() {
     let factors = std::fs::read_to_string(slam.join("overhead_factors.csv")).unwrap();
     assert!(factors.lines().count() > 5, "{factors}");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A real BlueROV2 tlog recorded by QGroundControl: the companion never asked for its rates, so
+/// a replay does not complain about them; it says once what they were.
+#[test]
+fn a_replay_of_someone_elses_tlog_says_its_stream_rates_once_and_asks_for_nothing() {
+    let Some(tlog) = common::shared_data("tlog/bluerov2-surface-ardusub-4.1.1.tlog") else { return };
+    let out = std::env::temp_dir().join(format!("oislam-tlog-replay-{}", std::process::id()));
+    oislam(&["replay", tlog.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let notices = std::fs::read_to_string(out.join("notices.log")).unwrap();
+    assert!(!notices.contains("asking again"), "{notices}");
+    let rates: Vec<&str> = notices.lines().filter(|l| l.starts_with("streams in the recording")).collect();
+    assert_eq!(rates.len(), 1, "{notices}");
+    // pymavlink counts 5245 ATTITUDE from 1/1 over the log: 19.94 Hz.
+    assert!(rates[0].contains("ATTITUDE 19.9 Hz") || rates[0].contains("ATTITUDE 20.0 Hz"), "{}", rates[0]);
+    assert!(notices.lines().count() <= 10, "{notices}");
+    std::fs::remove_dir_all(&out).ok();
 }

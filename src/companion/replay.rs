@@ -125,6 +125,7 @@ pub fn replay_records(
     mut progress: impl FnMut(u64),
 ) -> Replay {
     let mut core = Companion::new(aided.config, clock);
+    core.session.replaying = true;
     if let Some(mask) = aided.mask {
         core.aid_with_overhead_map(mask, Box::new(NoClock));
     }
@@ -154,6 +155,7 @@ pub fn replay_records(
         notices.extend(core.take_notices().into_iter().map(|n| n.text));
         progress(r.offset);
     }
+    notices.push(core.session.stream_rates());
     let estimate_stats = core.estimate_stats();
     Replay { run: core.finish(warnings), estimates, estimate_stats, bytes_to_autopilot: sent, notices }
 }

@@ -84,6 +84,17 @@ pub struct RequestedStream {
     count: u64,
     /// The rate measured over the last check window.
     pub measured_hz: f64,
+    /// Every message of the stream seen, and when the first and the last came.
+    seen: u64,
+    span: Option<(f64, f64)>,
+}
+
+impl RequestedStream {
+    /// The mean rate over everything seen, Hz.
+    pub fn mean_hz(&self) -> Option<f64> {
+        let (a, b) = self.span?;
+        (b > a && self.seen > 1).then(|| (self.seen - 1) as f64 / (b - a))
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -102,6 +113,9 @@ pub struct AutopilotSession {
     last_boot_ms: Option<u32>,
     origin: OriginState,
     pub streams: Vec<RequestedStream>,
+    /// Fed from a recording: what goes out reaches no autopilot, so slow streams are not asked
+    /// for again (another program may have recorded the log at its own rates).
+    pub replaying: bool,
     next_heartbeat: f64,
     next_rate_check: f64,
     next_timesync: f64,
@@ -146,6 +160,8 @@ impl AutopilotSession {
             window_start: 0.0,
             count: 0,
             measured_hz: 0.0,
+            seen: 0,
+            span: None,
         };
         let streams = vec![
             stream(30, "ATTITUDE", config.attitude_rate_hz),
@@ -160,6 +176,7 @@ impl AutopilotSession {
             last_boot_ms: None,
             origin: OriginState::Unknown,
             streams,
+            replaying: false,
             next_heartbeat: 0.0,
             next_rate_check: 0.0,
             next_timesync: 0.0,
@@ -297,8 +314,23 @@ impl AutopilotSession {
             let id = mavlink::Message::message_id(message);
             if let Some(s) = self.streams.iter_mut().find(|s| s.message_id == id) {
                 s.count += 1;
+                s.seen += 1;
+                s.span = Some(s.span.map_or((t, t), |(a, _)| (a, t)));
             }
         }
+    }
+
+    /// The streams SLAM reads, at the mean rates they came at (for a replay's one notice).
+    pub fn stream_rates(&self) -> String {
+        let rates: Vec<String> = self
+            .streams
+            .iter()
+            .map(|s| match s.mean_hz() {
+                Some(hz) => format!("{} {hz:.1} Hz", s.name),
+                None => format!("{} absent", s.name),
+            })
+            .collect();
+        format!("streams in the recording: {}", rates.join(", "))
     }
 
     fn found(&mut self, t: f64, info: AutopilotInfo, how: &str) {
@@ -352,7 +384,7 @@ impl AutopilotSession {
                 s.measured_hz = s.count as f64 / span;
                 s.window_start = t;
                 s.count = 0;
-                if s.measured_hz < 0.5 * s.rate_hz {
+                if s.measured_hz < 0.5 * s.rate_hz && !self.replaying {
                     slow.push(format!("{} {:.1}/{:.0} Hz", s.name, s.measured_hz, s.rate_hz));
                     s.requested_at = None;
                 }
