@@ -99,3 +99,56 @@ fn a_real_oculus_dump_imports_as_the_sonar_stream() {
     }
     assert_eq!(ids, vec![415_323, 415_324, 415_325]);
 }
+
+/// The real BlueROV2 tlog (ArduSub 4.1.1 at the surface, QGroundControl): imported frame for
+/// frame with pymavlink's counts per message type, and a replay that takes the vehicle for the
+/// autopilot and the ground station (255/190) and BlueOS (1/194) for what they are.
+#[test]
+fn the_real_bluerov2_tlog_imports_as_pymavlink_reads_it_and_replays_with_the_right_autopilot() {
+    let Some(path) = common::shared_data("tlog/bluerov2-surface-ardusub-4.1.1.tlog") else { return };
+    let dir = std::env::temp_dir().join(format!("oislam-real-tlog-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let rec = dir.join("real.oisrec");
+    let w = RecordWriter::new(std::fs::File::create(&rec).unwrap(), "real.oisrec", 0, Default::default()).unwrap();
+    let summary = import_tlog(std::fs::File::open(&path).unwrap(), w).unwrap();
+    let back = recording_streams(&rec);
+    assert_eq!(back.len() as u64, summary.records);
+    let mut ours: BTreeMap<String, u64> = BTreeMap::new();
+    let mut heartbeats = BTreeMap::<(u32, u8), String>::new();
+    let mut framer = MavlinkFramer::new();
+    for (_, _, b) in &back {
+        framer.push(b);
+        while let Some((h, m)) = framer.next_message() {
+            if let mavlink::dialects::ardupilotmega::MavMessage::HEARTBEAT(hb) = &m {
+                heartbeats.insert((h.system_id, h.component_id), format!("{:?}", hb.mavtype));
+            }
+            let name = format!("{m:?}");
+            *ours.entry(name.split('(').next().unwrap().to_string()).or_default() += 1;
+        }
+    }
+    assert_eq!(ours["ATTITUDE"], 5245);
+    assert_eq!(heartbeats.get(&(1, 1)).map(String::as_str), Some("MAV_TYPE_SUBMARINE"), "{heartbeats:?}");
+    assert!(heartbeats.contains_key(&(255, 190)) && heartbeats.contains_key(&(1, 194)), "{heartbeats:?}");
+    if Command::new("python3").args(["-c", "import pymavlink"]).status().is_ok_and(|s| s.success()) {
+        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/read_tlog.py");
+        let out = Command::new("python3").arg(script).arg(&path).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let theirs: u64 = v["counts"].as_object().unwrap().values().map(|n| n.as_u64().unwrap()).sum();
+        assert_eq!(ours.values().sum::<u64>(), theirs, "frames: ours {ours:?}");
+        for name in ["ATTITUDE", "SCALED_PRESSURE2", "HEARTBEAT"] {
+            assert_eq!(v["counts"][name].as_u64(), ours.get(name).copied(), "{name}");
+        }
+    } else {
+        eprintln!("SKIPPED the pymavlink cross-check: python3 cannot import pymavlink");
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_oislam"))
+        .args(["replay", rec.to_str().unwrap(), "--out", dir.join("replay").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let notices = std::fs::read_to_string(dir.join("replay/notices.log")).unwrap();
+    let found: Vec<&str> = notices.lines().filter(|l| l.starts_with("autopilot found")).collect();
+    assert_eq!(found, vec!["autopilot found: system 1 component 1"], "{notices}");
+    std::fs::remove_dir_all(&dir).ok();
+}
