@@ -44,13 +44,18 @@ fn free_udp_port() -> u16 {
     UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
-#[test]
-fn ardusub_sitl_flies_the_route_on_oislam() {
-    let Some(sitl) = sitl_binary() else { return };
+/// One at a time: each run looks for a free instance number, and two looking at once could
+/// pick the same one.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// SITL (with `extra` parameter lines after the project's), `oislam run` and the follower for
+/// `seconds` (`drive`: flying the route); the follower's report.
+fn closed_loop(sitl: &std::path::Path, name: &str, extra: &str, drive: bool, seconds: u32) -> serde_json::Value {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let hil = PathBuf::from(env!("CARGO_BIN_EXE_oislam")).with_file_name("oislam-hil");
     assert!(hil.exists(), "{} not built (cargo test --workspace)", hil.display());
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let dir = std::env::temp_dir().join(format!("oislam-sitl-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("oislam-sitl-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let home = Command::new(&hil)
         .args(["sitl-home", "--world", "val-marina", "--trajectory", "fly-through-lr", "--companion-config"])
@@ -68,10 +73,12 @@ fn ardusub_sitl_flies_the_route_on_oislam() {
         .replace("data_port = 52100", &format!("data_port = {data}"))
         .replace("status_port = 52102", &format!("status_port = {status}"));
     std::fs::write(dir.join("companion.toml"), config).unwrap();
+    std::fs::write(dir.join("extra.params"), extra).unwrap();
     let defaults = format!(
-        "{},{}",
+        "{},{},{}",
         root.join("firmware-params/ardusub-4.7-extnav.params").display(),
-        root.join("hil/sitl/sitl-extra.params").display()
+        root.join("hil/sitl/sitl-extra.params").display(),
+        dir.join("extra.params").display()
     );
     let _sitl = Reaper(
         Command::new(sitl)
@@ -93,21 +100,37 @@ fn ardusub_sitl_flies_the_route_on_oislam() {
             .unwrap(),
     );
     std::thread::sleep(Duration::from_secs(2));
-    let follow = Command::new(&hil)
+    let mut follow = Command::new(&hil);
+    follow
         .current_dir(&dir)
         .args(["sonar", "--world", "val-marina", "--trajectory", "fly-through-lr"])
         .args(["--tcp", &format!("127.0.0.1:{data}"), "--status-to", &format!("127.0.0.1:{status}")])
-        .args(["--follow", &format!("127.0.0.1:{serial1}"), "--drive", "--duration", "100"])
-        .args(["--report", "follow.json"])
-        .output()
-        .unwrap();
+        .args(["--follow", &format!("127.0.0.1:{serial1}"), "--duration", &seconds.to_string()])
+        .args(["--report", "follow.json"]);
+    if drive {
+        follow.arg("--drive");
+    }
+    let follow = follow.output().unwrap();
     assert!(follow.status.success(), "{}", String::from_utf8_lossy(&follow.stderr));
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("follow.json")).unwrap()).unwrap();
     eprintln!("{}", String::from_utf8_lossy(&follow.stdout));
-    let texts: Vec<&str> = r["status_texts"].as_array().unwrap().iter().filter_map(|t| t.as_str()).collect();
+    let r = serde_json::from_str(&std::fs::read_to_string(dir.join("follow.json")).unwrap()).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    r
+}
+
+fn texts(r: &serde_json::Value) -> Vec<String> {
+    r["status_texts"].as_array().unwrap().iter().filter_map(|t| t.as_str().map(String::from)).collect()
+}
+
+#[test]
+fn ardusub_sitl_flies_the_route_on_oislam() {
+    let Some(sitl) = sitl_binary() else { return };
+    let r = closed_loop(&sitl, "fly", "", true, 100);
+    let texts = texts(&r);
     assert!(texts.iter().any(|t| t.contains("using external nav")), "EKF3 never took the estimates: {texts:?}");
     assert!(r["sim_states"].as_u64().unwrap() > 1000, "SIM_STATE did not flow");
+    // oislam's preflight check, through SITL's forwarding: without GPS ArduSub has no declination.
+    assert!(texts.iter().any(|t| t.starts_with("oislam: COMPASS_DEC unset")), "{texts:?}");
     // The pilot flies it: armed in GUIDED only after EKF3 took the estimates, along the route at
     // the carrot's pace, at depth. `FollowReport::failures` (whose unit test shows that a vehicle
     // that never armed, or crept, fails it) holds the full bar: 90 % of the planned distance and
@@ -123,5 +146,19 @@ fn ardusub_sitl_flies_the_route_on_oislam() {
     assert!(f("depth_error_mean_m") <= 1.0, "{r:#}");
     assert!(f("cross_track_mean_m") <= 5.0, "{r:#}");
     eprintln!("lane switches: {}, failures of the full bar: {}", r["ekf_lane_switches"], r["failures"]);
-    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn the_preflight_check_names_what_is_set_wrong_in_sitl() {
+    let Some(sitl) = sitl_binary() else { return };
+    // The GPS left on, external navigation off, the lever arm 0.4 m from the configuration's.
+    let r = closed_loop(&sitl, "preflight", "GPS1_TYPE,1\nVISO_TYPE,0\nVISO_POS_X,0.30\n", false, 12);
+    let texts = texts(&r);
+    for want in [
+        "oislam: VISO_TYPE 0: EKF3 ignores our estimates",
+        "oislam: GPS1_TYPE 1: EKF3 will also fuse GPS",
+        "oislam: VISO_POS_X 0.30 but the DVL is at -0.10",
+    ] {
+        assert!(texts.iter().any(|t| t == want), "{want:?} not said: {texts:?}");
+    }
 }

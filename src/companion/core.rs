@@ -73,9 +73,12 @@ impl Companion {
         if let Some(m) = &config.map {
             feeder.slam.set_initial_fix(m.initial_fix());
         }
+        let mut session = AutopilotSession::new(config.autopilot.clone(), map);
+        let arm = &config.slam.dead_reckoning;
+        session.lever_arm = (arm.dvl_x_m, arm.dvl_y_m);
         Self {
             feeder,
-            session: AutopilotSession::new(config.autopilot.clone(), map),
+            session,
             estimates: EstimateStream::new(config.output.clone()),
             encoder: config.autopilot.signing_key().map_or_else(MavlinkEncoder::new, |k| MavlinkEncoder::signing(k, 0)),
             map,

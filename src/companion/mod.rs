@@ -6,6 +6,7 @@ pub mod config;
 pub mod core;
 pub mod estimate;
 pub mod link;
+pub mod preflight;
 pub mod replay;
 pub mod runtime;
 pub mod session;

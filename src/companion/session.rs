@@ -114,8 +114,12 @@ pub struct AutopilotSession {
     origin: OriginState,
     pub streams: Vec<RequestedStream>,
     /// Fed from a recording: what goes out reaches no autopilot, so slow streams are not asked
-    /// for again (another program may have recorded the log at its own rates).
+    /// for again (another program may have recorded the log at its own rates), and there is no
+    /// preflight check.
     pub replaying: bool,
+    preflight: super::preflight::Preflight,
+    /// The configured DVL position (x, y), which VISO_POS_X/Y must match.
+    pub lever_arm: (f64, f64),
     next_heartbeat: f64,
     next_rate_check: f64,
     next_timesync: f64,
@@ -177,6 +181,8 @@ impl AutopilotSession {
             origin: OriginState::Unknown,
             streams,
             replaying: false,
+            preflight: Default::default(),
+            lever_arm: (0.0, 0.0),
             next_heartbeat: 0.0,
             next_rate_check: 0.0,
             next_timesync: 0.0,
@@ -254,6 +260,7 @@ impl AutopilotSession {
                 }
                 self.autopilot = Some(info);
             }
+            mav::MavMessage::PARAM_VALUE(v) if from_autopilot => self.preflight.answer(v),
             mav::MavMessage::GPS_GLOBAL_ORIGIN(o) if from_autopilot => {
                 let origin = EkfOrigin {
                     latitude_deg: o.latitude as f64 * 1e-7,
@@ -403,6 +410,17 @@ impl AutopilotSession {
                 s.requested_at = Some(t);
                 s.window_start = t;
                 s.count = 0;
+            }
+        }
+        if !self.replaying {
+            out.extend(self.preflight.requests(t, (ap.system_id, ap.component_id)));
+            if let Some(wrong) = self.preflight.verdict(t, self.lever_arm) {
+                if wrong.is_empty() {
+                    self.say(Notice::info("oislam: preflight ok"));
+                }
+                for w in wrong {
+                    self.say(Notice::warning(format!("oislam: {w}")));
+                }
             }
         }
         if t >= self.next_timesync {
