@@ -28,21 +28,13 @@ import subprocess
 import sys
 import tomllib
 
+from relative_bound import read_tum
+
 OISLAM = os.environ.get("OISLAM", "target/release/oislam")
 
 
 def run(cmd):
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-
-
-def read_tum(path):
-    rows = []
-    for line in open(path):
-        if line.startswith("#") or not line.strip():
-            continue
-        v = [float(x) for x in line.split()]
-        rows.append((v[0], v[1], v[2], 2.0 * math.atan2(v[6], v[7])))
-    return rows
 
 
 def relative(a, b):

@@ -109,11 +109,6 @@ impl FollowReport {
     }
 }
 
-/// Distance from `p` to the polyline `route`.
-pub fn distance_to_route(p: Point2, route: &[Point2]) -> f64 {
-    station_on_route(p, route).1
-}
-
 /// Where `p` projects onto the polyline `route`: the distance along it and the distance from it.
 pub fn station_on_route(p: Point2, route: &[Point2]) -> (f64, f64) {
     station_near(p, route, None)
@@ -457,8 +452,8 @@ mod tests {
         assert!((v.pose.yaw - 0.3).abs() < 1e-5 && (v.depth - 2.0).abs() < 1e-6);
         assert!((v.surge - 0.5).abs() < 1e-5 && v.sway.abs() < 1e-5);
         let route = [Point2::new(0.0, 0.0), Point2::new(10.0, 0.0)];
-        assert!((distance_to_route(Point2::new(5.0, 2.0), &route) - 2.0).abs() < 1e-12);
-        assert!((distance_to_route(Point2::new(13.0, 4.0), &route) - 5.0).abs() < 1e-12);
+        assert!((station_on_route(Point2::new(5.0, 2.0), &route).1 - 2.0).abs() < 1e-12);
+        assert!((station_on_route(Point2::new(13.0, 4.0), &route).1 - 5.0).abs() < 1e-12);
         let bent = [Point2::new(0.0, 0.0), Point2::new(10.0, 0.0), Point2::new(10.0, 10.0)];
         let (station, off) = station_on_route(Point2::new(11.0, 4.0), &bent);
         assert!((station - 14.0).abs() < 1e-12 && (off - 1.0).abs() < 1e-12);
