@@ -1,5 +1,5 @@
-//! The ArduSub parameter files: well-formed, the two versions saying the same thing, and the
-//! arming policy of 4.5's ARMING_CHECK equal to 4.7's inverted ARMING_SKIPCHK.
+//! The ArduSub parameter files: well-formed, and the two versions saying the same thing under
+//! their own names (`tests/sitl.rs` reads the 4.7 file back from a 4.7 SITL).
 
 use std::collections::BTreeMap;
 
@@ -30,11 +30,6 @@ fn both_versions_configure_the_same_navigation() {
     for (k, v) in &v45 {
         match k.as_str() {
             "GPS_TYPE" => assert_eq!(v47["GPS1_TYPE"], *v),
-            "ARMING_CHECK" => {
-                // Bits 1..=20 are the checks; 4.7 lists the ones to skip.
-                let all = (1u32 << 21) - 2;
-                assert_eq!(v47["ARMING_SKIPCHK"] as u32, all & !(*v as u32));
-            }
             _ => assert_eq!(v47.get(k), Some(v), "{k}"),
         }
     }

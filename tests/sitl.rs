@@ -162,3 +162,86 @@ fn the_preflight_check_names_what_is_set_wrong_in_sitl() {
         assert!(texts.iter().any(|t| t == want), "{want:?} not said: {texts:?}");
     }
 }
+
+/// `firmware-params/ardusub-4.7-extnav.params` holds only names this 4.7 build has, and after a
+/// boot with it as defaults SITL reads back its values (an unknown name in a defaults file is
+/// ignored without a word, so only reading back tells).
+#[test]
+fn every_name_of_the_4_7_file_exists_in_sitl_with_its_value() {
+    use mavlink::dialects::ardupilotmega as mav;
+    use std::io::{Read, Write};
+    let Some(sitl) = sitl_binary() else { return };
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let file = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("firmware-params/ardusub-4.7-extnav.params");
+    let wanted: Vec<(String, f32)> = std::fs::read_to_string(&file)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .map(|l| {
+            let (n, v) = l.split_once(',').unwrap();
+            (n.trim().to_string(), v.trim().parse().unwrap())
+        })
+        .collect();
+    let dir = std::env::temp_dir().join(format!("oislam-sitl-params-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let instance = free_instance();
+    let _sitl = Reaper(
+        Command::new(sitl)
+            .current_dir(&dir)
+            .args(["--model", "vectored", "--speedup", "1", "--home", "40.7455,-74.0252,0,51", "--defaults"])
+            .arg(&file)
+            .arg(format!("-I{instance}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let addr = ("127.0.0.1", 5760 + 10 * instance);
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    let mut link = loop {
+        match std::net::TcpStream::connect(addr) {
+            Ok(s) => break s,
+            Err(_) if std::time::Instant::now() < deadline => std::thread::sleep(Duration::from_millis(200)),
+            Err(e) => panic!("SITL did not open {addr:?}: {e}"),
+        }
+    };
+    link.set_read_timeout(Some(Duration::from_millis(100))).unwrap();
+    let mut enc = oislam::autopilot::MavlinkEncoder::new();
+    let mut framer = oislam::autopilot::intake::MavlinkFramer::new();
+    let mut got = std::collections::BTreeMap::<String, f32>::new();
+    let mut buf = vec![0u8; 1 << 16];
+    let start = std::time::Instant::now();
+    let mut next_ask = Duration::from_secs(2);
+    while start.elapsed() < Duration::from_secs(30) && !wanted.iter().all(|(n, _)| got.contains_key(n)) {
+        // SITL drops requests that come in a burst: ask again for what has not come.
+        if start.elapsed() > next_ask {
+            next_ask += Duration::from_secs(2);
+            for (name, _) in wanted.iter().filter(|(n, _)| !got.contains_key(n)) {
+                let mut id = [0u8; 16];
+                id[..name.len()].copy_from_slice(name.as_bytes());
+                let req = mav::MavMessage::PARAM_REQUEST_READ(mav::PARAM_REQUEST_READ_DATA {
+                    param_index: -1,
+                    target_system: 1,
+                    target_component: 1,
+                    param_id: id.into(),
+                });
+                link.write_all(&enc.encode_message((255, 190), &req)).unwrap();
+            }
+        }
+        if let Ok(n) = link.read(&mut buf) {
+            framer.push(&buf[..n]);
+        }
+        while let Some((_, m)) = framer.next_message() {
+            if let mav::MavMessage::PARAM_VALUE(v) = m {
+                let name = v.param_id.to_str().unwrap_or("").trim_end_matches('\0').to_string();
+                got.insert(name, v.param_value);
+            }
+        }
+    }
+    let missing: Vec<&str> = wanted.iter().filter(|(n, _)| !got.contains_key(n)).map(|(n, _)| n.as_str()).collect();
+    assert!(missing.is_empty(), "not in this build: {missing:?}");
+    for (name, value) in &wanted {
+        assert!((got[name] - value).abs() <= 1e-3 * value.abs().max(1.0), "{name}: file {value}, SITL {}", got[name]);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
