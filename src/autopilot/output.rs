@@ -116,11 +116,76 @@ pub fn companion_heartbeat() -> mav::MavMessage {
 
 /// A STATUSTEXT (text cut to the field's 50 bytes on a character boundary).
 pub fn status_text(severity: mav::MavSeverity, text: &str) -> mav::MavMessage {
-    let mut end = text.len().min(50);
+    status_texts(severity, &text[..boundary(text, 50)], 0).remove(0)
+}
+
+/// The largest character boundary of `text` at or below `at`.
+fn boundary(text: &str, at: usize) -> usize {
+    let mut end = text.len().min(at);
     while !text.is_char_boundary(end) {
         end -= 1;
     }
-    let mut bytes = [0u8; 50];
-    bytes[..end].copy_from_slice(&text.as_bytes()[..end]);
-    mav::MavMessage::STATUSTEXT(mav::STATUSTEXT_DATA { severity, text: bytes.into(), id: 0, chunk_seq: 0 })
+    end
+}
+
+/// A text as STATUSTEXT: one message when it fits the 50-byte field, otherwise MAVLink 2
+/// chunks sharing the nonzero `id`, numbered by `chunk_seq` (a text filling its last chunk
+/// exactly gets an empty one after it, so the receiver knows it ended).
+pub fn status_texts(severity: mav::MavSeverity, text: &str, id: u16) -> Vec<mav::MavMessage> {
+    let message = |part: &str, id: u16, chunk_seq: u8| {
+        let mut bytes = [0u8; 50];
+        bytes[..part.len()].copy_from_slice(part.as_bytes());
+        mav::MavMessage::STATUSTEXT(mav::STATUSTEXT_DATA { severity, text: bytes.into(), id, chunk_seq })
+    };
+    if text.len() <= 50 || id == 0 {
+        return vec![message(&text[..boundary(text, 50)], 0, 0)];
+    }
+    let mut out = Vec::new();
+    let (mut rest, mut last_full) = (text, false);
+    while !rest.is_empty() && out.len() < 255 {
+        let end = boundary(rest, 50);
+        out.push(message(&rest[..end], id, out.len() as u8));
+        last_full = end == 50;
+        rest = &rest[end..];
+    }
+    if last_full {
+        out.push(message("", id, out.len() as u8));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parts(m: &[mav::MavMessage]) -> Vec<(String, u16, u8)> {
+        m.iter()
+            .map(|m| match m {
+                mav::MavMessage::STATUSTEXT(t) => (t.text.to_str().unwrap().to_string(), t.id, t.chunk_seq),
+                _ => panic!("{m:?}"),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn long_texts_go_out_in_chunks_and_short_ones_whole() {
+        let sev = mav::MavSeverity::MAV_SEVERITY_INFO;
+        assert_eq!(parts(&status_texts(sev, "oislam: sonar lost", 7)), vec![("oislam: sonar lost".into(), 0, 0)]);
+        let long = "oislam: EKF origin 40.7460000 -74.0255000 (set from map)";
+        let p = parts(&status_texts(sev, long, 7));
+        assert_eq!(p.len(), 2);
+        assert_eq!((p[0].1, p[0].2, p[1].1, p[1].2), (7, 0, 7, 1));
+        assert_eq!(format!("{}{}", p[0].0, p[1].0), long);
+        // Exactly one chunk's worth: an empty chunk ends it.
+        let fifty = "x".repeat(100);
+        assert_eq!(parts(&status_texts(sev, &fifty, 3)).last().unwrap(), &(String::new(), 3, 2));
+        // Never split inside a character.
+        let wide = "é".repeat(40);
+        let p = parts(&status_texts(sev, &wide, 1));
+        assert_eq!(p.iter().map(|x| x.0.as_str()).collect::<String>(), wide);
+        // The single-message form still cuts at 50 bytes.
+        assert!(
+            matches!(status_text(sev, long), mav::MavMessage::STATUSTEXT(t) if t.id == 0 && t.text.to_str().unwrap().len() == 50)
+        );
+    }
 }

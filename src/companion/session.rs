@@ -6,7 +6,7 @@
 //! per boot (adopts an existing one, or sets the map's), and rate-limits STATUSTEXT.
 
 use super::config::AutopilotConfig;
-use crate::autopilot::output::{companion_heartbeat, status_text};
+use crate::autopilot::output::{companion_heartbeat, status_texts};
 use crate::overhead::Georeference;
 use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega as mav;
@@ -118,6 +118,8 @@ pub struct AutopilotSession {
     /// preflight check.
     pub replaying: bool,
     preflight: super::preflight::Preflight,
+    /// The id of the last chunked STATUSTEXT.
+    text_id: u16,
     /// The configured DVL position (x, y), which VISO_POS_X/Y must match.
     pub lever_arm: (f64, f64),
     next_heartbeat: f64,
@@ -182,6 +184,7 @@ impl AutopilotSession {
             streams,
             replaying: false,
             preflight: Default::default(),
+            text_id: 0,
             lever_arm: (0.0, 0.0),
             next_heartbeat: 0.0,
             next_rate_check: 0.0,
@@ -262,13 +265,17 @@ impl AutopilotSession {
             }
             mav::MavMessage::PARAM_VALUE(v) if from_autopilot => self.preflight.answer(v),
             mav::MavMessage::GPS_GLOBAL_ORIGIN(o) if from_autopilot => {
+                let known = self.origin();
+                let (lat, lon, alt) = (o.latitude as f64 * 1e-7, o.longitude as f64 * 1e-7, o.altitude as f64 * 1e-3);
+                let same = known.is_some_and(|k| (k.latitude_deg, k.longitude_deg, k.altitude_m) == (lat, lon, alt));
                 let origin = EkfOrigin {
-                    latitude_deg: o.latitude as f64 * 1e-7,
-                    longitude_deg: o.longitude as f64 * 1e-7,
-                    altitude_m: o.altitude as f64 * 1e-3,
-                    ours: matches!(self.origin, OriginState::Setting(_)),
+                    latitude_deg: lat,
+                    longitude_deg: lon,
+                    altitude_m: alt,
+                    // The autopilot repeating the origin we set does not make it someone else's.
+                    ours: matches!(self.origin, OriginState::Setting(_)) || (same && known.is_some_and(|k| k.ours)),
                 };
-                if self.origin() != Some(origin) {
+                if !same {
                     self.say(Notice::info(format!(
                         "oislam: EKF origin {:.7} {:.7} ({})",
                         origin.latitude_deg,
@@ -463,7 +470,9 @@ impl AutopilotSession {
                 if self.recent_texts.iter().any(|(_, s)| *s == n.text) {
                     continue;
                 }
-                out.push(status_text(n.severity, &n.text));
+                // Longer texts go out in chunks (MAVLink 2), each text with its own id.
+                self.text_id = self.text_id.checked_add(1).unwrap_or(1);
+                out.extend(status_texts(n.severity, &n.text, self.text_id));
                 self.recent_texts.push_back((t, n.text));
                 self.last_status = Some(t);
                 break;
@@ -549,6 +558,12 @@ mod tests {
         s.handle(2.7, &h, &echo);
         assert!(s.origin().is_some_and(|o| o.ours));
         assert!(s.ready_for_estimates(2.7));
+        // The autopilot repeating it (as ArduSub does when asked again) is still ours: one notice.
+        s.handle(5.0, &h, &echo);
+        assert!(s.origin().is_some_and(|o| o.ours));
+        let said: Vec<&str> =
+            s.notices.iter().filter(|n| n.text.contains("EKF origin")).map(|n| n.text.as_str()).collect();
+        assert_eq!(said, vec!["oislam: EKF origin 40.7460000 -74.0255000 (set from map)"]);
         // Settled: no more origin messages.
         let later = s.poll(10.0);
         assert!(!later.iter().any(|m| matches!(m, mav::MavMessage::SET_GPS_GLOBAL_ORIGIN(_))));
