@@ -37,6 +37,11 @@ fn mission() -> Vec<oislam::sim::mission::Arrival> {
     out
 }
 
+fn recording_writer(path: &Path) -> RecordWriter<std::io::BufWriter<std::fs::File>> {
+    RecordWriter::new(std::io::BufWriter::new(std::fs::File::create(path).unwrap()), "m", 0, Default::default())
+        .unwrap()
+}
+
 fn same(a: &Path, b: &Path, files: &[&str]) {
     for f in files {
         let (x, y) = (std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap());
@@ -50,9 +55,7 @@ fn replay_gives_what_slam_gives_and_reads_tlogs_with_sonar_dumps() {
     std::fs::create_dir_all(&dir).unwrap();
     let arrivals = mission();
     let rec = dir.join("mission.oisrec");
-    let mut w =
-        RecordWriter::new(std::io::BufWriter::new(std::fs::File::create(&rec).unwrap()), "m", 0, Default::default())
-            .unwrap();
+    let mut w = recording_writer(&rec);
     let (mut tlog, mut dump) = (Vec::new(), Vec::new());
     for a in &arrivals {
         w.write(a.stream, a.t_ns, &a.bytes).unwrap();
@@ -99,9 +102,7 @@ fn replay_with_the_configured_map_gives_what_slam_with_the_map_gives() {
     std::fs::create_dir_all(&dir).unwrap();
     let arrivals = mission();
     let rec = dir.join("mission.oisrec");
-    let mut w =
-        RecordWriter::new(std::io::BufWriter::new(std::fs::File::create(&rec).unwrap()), "m", 0, Default::default())
-            .unwrap();
+    let mut w = recording_writer(&rec);
     let mut start = None;
     for a in &arrivals {
         w.write(a.stream, a.t_ns, &a.bytes).unwrap();

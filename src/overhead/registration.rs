@@ -122,14 +122,13 @@ impl OverheadRegistration for DirectRegistration {
         if target.len() < c.min_target_points {
             return (Err("too little structure in the footprint"), seconds);
         }
-        let window = c.search;
         let aligned = (|| {
-            let grid = ConsensusGrid::new(&target, window.cell_m, window.consensus_distance_m)?;
-            let scored = grid.score_window(source, &Pose2::IDENTITY, &window);
+            let grid = ConsensusGrid::new(&target, c.search.cell_m, c.search.consensus_distance_m)?;
+            let scored = grid.score_window(source, &Pose2::IDENTITY, &c.search);
             let best = scored.best();
             let target = ScanTarget::new(target.clone())?;
             let r = self.icp.align(source, &target, scored.poses[best])?;
-            let rival = strongest_rival(&scored, best, &r.transform, &r.information, &window);
+            let rival = strongest_rival(&scored, best, &r.transform, &r.information, &c.search);
             Some((r, target, rival))
         })();
         let t2 = now();

@@ -22,18 +22,17 @@ pub struct DamagedRange {
 
 /// What was skipped, in words for a report: `None` when nothing was.
 pub fn damage_summary(damage: &[DamagedRange]) -> Option<String> {
-    damage.first()?;
+    if damage.is_empty() {
+        return None;
+    }
     let bytes: u64 = damage.iter().map(|d| d.bytes).sum();
     let at: Vec<String> = damage.iter().take(5).map(|d| format!("{} ({} bytes)", d.offset, d.bytes)).collect();
-    Some(
-        format!(
-            "skipped {bytes} damaged bytes in {} place(s), reading on after each: at byte {}{}",
-            damage.len(),
-            at.join(", "),
-            if damage.len() > 5 { ", ..." } else { "" }
-        )
-        .to_string(),
-    )
+    Some(format!(
+        "skipped {bytes} damaged bytes in {} place(s), reading on after each: at byte {}{}",
+        damage.len(),
+        at.join(", "),
+        if damage.len() > 5 { ", ..." } else { "" }
+    ))
 }
 
 /// Decodes a recording from bytes pushed in any chunking. A damaged record (bad sync, stream,

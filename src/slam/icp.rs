@@ -323,7 +323,6 @@ impl ConsensusGrid {
             steps(window.rotation_steps, window.half_angle_deg.to_radians()),
         );
         let mut out = WindowScores {
-            predicted: *predicted,
             poses: Vec::with_capacity(xs.len() * xs.len() * ths.len()),
             deltas: Vec::with_capacity(xs.len() * xs.len() * ths.len()),
             scores: Vec::with_capacity(xs.len() * xs.len() * ths.len()),
@@ -347,7 +346,6 @@ impl ConsensusGrid {
 
 /// The consensus counts of a search window, indexed `(rotation, x, y)` in row-major order.
 pub struct WindowScores {
-    pub predicted: Pose2,
     pub poses: Vec<Pose2>,
     deltas: Vec<Pose2>,
     pub scores: Vec<usize>,
