@@ -7,9 +7,10 @@ use oislam::companion::config::CompanionConfig;
 use oislam::eval::metrics::{Trajectory, evaluate, evaluate_laps};
 use oislam::eval::pictures::{Track, overlay_picture, ping_fan_picture, ping_polar_picture, save_png, world_picture};
 use oislam::geometry::Point2;
-use oislam::overhead::{MapConfig, OverheadMap};
+use oislam::overhead::{MapConfig, OverheadConfig, OverheadMap, OverheadSource, RegistrationKind};
 use oislam::record::import::{import_oculus_dump, import_tlog};
 use oislam::record::{RecordReader, RecordWriter, Stream};
+use oislam::sim::dataset::{DatasetConfig, SampleMaker, world_mask, write_dataset};
 use oislam::sim::export::write_simulation;
 use oislam::sim::overhead::CameraModel;
 use oislam::sim::{BUILTIN_WORLDS, MissionConfig, resolve_trajectory, resolve_world};
@@ -60,6 +61,23 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Training data for the synthetic-overhead-image network (the paper's protocol): the
+    /// candidate image at a randomly offset pose and the CFAR image in, the candidate image at
+    /// the true pose as the label.
+    Dataset {
+        /// Built-in world name or world file.
+        #[arg(long)]
+        world: String,
+        #[arg(long, default_value_t = 5000)]
+        samples: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Metres per pixel of the rendered mask.
+        #[arg(long, default_value_t = 0.1)]
+        image_resolution: f64,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Worlds: list, picture, export as a file.
     World {
         #[command(subcommand)]
@@ -89,6 +107,10 @@ enum Command {
         /// The baseline without overhead-image factors (anchored at the map's fix if one is given).
         #[arg(long)]
         no_oi: bool,
+        /// How keyframes are registered to the map (overrides the configuration's
+        /// `[overhead] registration`): the paper's network, or the sonar points directly.
+        #[arg(long)]
+        registration: Option<RegistrationKind>,
         /// SLAM configuration (TOML, sections of `SlamConfig`); defaults otherwise.
         #[arg(long)]
         config: Option<PathBuf>,
@@ -218,13 +240,19 @@ fn run(cli: Cli) -> Result<()> {
         Command::Sim { world, trajectory, seed, config, image_resolution, out } => {
             simulate(&world, &trajectory, seed, config.as_deref(), image_resolution, &out)
         }
+        Command::Dataset { world, samples, seed, image_resolution, out } => {
+            dataset(&world, samples, seed, image_resolution, &out)
+        }
         Command::World { command } => world_command(command),
         Command::Ping { recording, index, out, width } => render_ping(&recording, index, &out, width),
         Command::Record { recording } => record_info(&recording),
-        Command::Slam { recording, map, no_oi, config, out } => {
-            let config = load_slam_config(config.as_deref())?;
+        Command::Slam { recording, map, no_oi, registration, config, out } => {
+            let mut config = load_slam_config(config.as_deref())?;
+            if let Some(kind) = registration {
+                config.overhead.registration = kind;
+            }
             let aiding = match &map {
-                Some(m) => Some(map_aiding(&load_map(m)?, !no_oi)),
+                Some(m) => Some(map_aiding(&load_map(m)?, (!no_oi).then_some(&config.overhead))?),
                 None if no_oi => None,
                 None => bail!("overhead-image factors need a map: give --map MAP.toml, or --no-oi for the baseline"),
             };
@@ -290,7 +318,8 @@ fn demo(out: &Path, long: bool, seed: u64) -> Result<()> {
         let recording = dir.join("mission.oisrec");
         let mut reports = Vec::new();
         for (name, oi) in [("proposed", true), ("baseline", false)] {
-            let (run, rep) = run_slam(&recording, config.clone(), Some(map_aiding(&map, oi)))?;
+            let aiding = map_aiding(&map, oi.then_some(&config.overhead))?;
+            let (run, rep) = run_slam(&recording, config.clone(), Some(aiding))?;
             let slam_out = dir.join(name);
             write_outputs(&run, &config, &rep, &slam_out).with_context(|| format!("writing {}", slam_out.display()))?;
             std::fs::write(dir.join(format!("{name}.tum")), run.keyframe_trajectory().to_tum(0.0))?;
@@ -608,13 +637,18 @@ fn load_map(path: &Path) -> Result<LoadedMap> {
     Ok(LoadedMap { config, mask: Arc::new(mask) })
 }
 
-/// Anchoring at the map's fix, with the overhead-image factors or without (the baseline).
-fn map_aiding(map: &LoadedMap, overhead_factors: bool) -> MapAiding {
-    MapAiding {
+/// Anchoring at the map's fix, with the overhead-image factors of `overhead` or without them
+/// (the baseline).
+fn map_aiding(map: &LoadedMap, overhead: Option<&OverheadConfig>) -> Result<MapAiding> {
+    let source = match overhead {
+        Some(c) => Some(OverheadSource { map: map.mask.clone(), registration: c.registration()? }),
+        None => None,
+    };
+    Ok(MapAiding {
         fix: map.config.initial_fix(),
-        map: overhead_factors.then(|| map.mask.clone()),
+        overhead: source,
         clock: Box::new(WallClock(std::time::Instant::now())),
-    }
+    })
 }
 
 fn run_slam(recording: &Path, config: SlamConfig, aiding: Option<MapAiding>) -> Result<(OfflineRun, SlamReport)> {
@@ -666,6 +700,35 @@ fn print_metrics(r: &SlamReport) {
             o.queries, o.registered, o.rejected, g.accepted, g.rejected
         );
     }
+}
+
+fn dataset(world: &str, samples: usize, seed: u64, image_resolution: f64, out: &Path) -> Result<()> {
+    if !(0.02..=1.0).contains(&image_resolution) {
+        bail!("--image-resolution {image_resolution} m/pixel is outside 0.02..=1");
+    }
+    if samples == 0 {
+        bail!("--samples must be at least 1");
+    }
+    let world = resolve_world(world)?;
+    let mask = world_mask(&world, image_resolution);
+    let config = DatasetConfig { samples, seed, ..DatasetConfig::default() };
+    let maker = SampleMaker::new(&world, &mask, &MissionConfig::default(), &SlamConfig::default(), config);
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    eprintln!("{samples} samples of {:?}, seed {seed}, on {threads} threads", world.name);
+    let bar = ProgressBar::new(samples as u64).with_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} {elapsed_precise} eta {eta}").expect("valid template"),
+    );
+    let index = write_dataset(&maker, out, threads, |done| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    let points: usize = index.samples.iter().map(|s| s.points).sum();
+    println!(
+        "{} samples, {:.0} CFAR points each on average; wrote {} in {}",
+        index.samples.len(),
+        points as f64 / index.samples.len().max(1) as f64,
+        index.files.join(", "),
+        out.display()
+    );
+    Ok(())
 }
 
 fn simulate(

@@ -5,7 +5,8 @@
 
 use oislam::eval::metrics::{AbsoluteMetrics, evaluate_absolute};
 use oislam::geometry::Point2;
-use oislam::overhead::{MapConfig, OverheadMap};
+use oislam::overhead::registration::{AlignmentConfig, DirectRegistration};
+use oislam::overhead::{MapConfig, OverheadMap, OverheadSource};
 use oislam::sim::export::write_simulation;
 use oislam::sim::overhead::{CameraModel, render_overhead};
 use oislam::sim::{MissionConfig, World, builtin_world, resolve_trajectory};
@@ -43,8 +44,11 @@ fn mission() -> &'static Mission {
     })
 }
 
+/// A run with the direct registration (these tests are about the factor, not the network).
 fn run(m: &Mission, mask: Option<Arc<OverheadMap>>) -> OfflineRun {
-    let aiding = MapAiding { fix: m.map.initial_fix(), map: mask, clock: Box::new(NoClock) };
+    let direct = Arc::new(DirectRegistration::new(AlignmentConfig::default()));
+    let overhead = mask.map(|map| OverheadSource { map, registration: direct });
+    let aiding = MapAiding { fix: m.map.initial_fix(), overhead, clock: Box::new(NoClock) };
     run_recording(&m.dir.join("mission.oisrec"), SlamConfig::default(), Some(aiding), Box::new(NoClock), |_| {})
         .unwrap()
 }

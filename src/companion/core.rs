@@ -10,13 +10,12 @@ use crate::autopilot::MavlinkEncoder;
 use crate::autopilot::output::PositionEstimate;
 use crate::geometry::{Mat3, Point2, Pose2, Tangent};
 use crate::overhead::Georeference;
-use crate::overhead::OverheadMap;
+use crate::overhead::OverheadSource;
 use crate::record::Stream;
 use crate::slam::driver::StageClock;
 use crate::slam::offline::{Feeder, MapAiding, OfflineRun};
 use crate::sonar::protocol::StatusMessage;
 use mavlink::dialects::ardupilotmega as mav;
-use std::sync::Arc;
 
 /// DVL silence after which the estimate is called degraded.
 const DVL_SILENCE_S: f64 = 2.0;
@@ -95,11 +94,11 @@ impl Companion {
         }
     }
 
-    /// Adds the overhead-image factors from the configured map's mask (loaded by the caller:
-    /// the core does no I/O); `clock` times the aiding's stages on its own thread.
-    pub fn aid_with_overhead_map(&mut self, mask: Arc<OverheadMap>, clock: Box<dyn StageClock>) {
+    /// Adds the overhead-image factors from the configured map's mask and registration (loaded
+    /// by the caller: the core does no I/O); `clock` times the aiding's stages on its own thread.
+    pub fn aid_with_overhead_map(&mut self, source: OverheadSource, clock: Box<dyn StageClock>) {
         if let Some(m) = &self.config.map {
-            self.feeder.aid(MapAiding { fix: m.initial_fix(), map: Some(mask), clock });
+            self.feeder.aid(MapAiding { fix: m.initial_fix(), overhead: Some(source), clock });
         }
     }
 

@@ -7,7 +7,7 @@ use super::config::CompanionConfig;
 use super::core::Companion;
 use super::estimate::EstimateStats;
 use crate::autopilot::output::PositionEstimate;
-use crate::overhead::OverheadMap;
+use crate::overhead::OverheadSource;
 use crate::record::import::{Imported, OculusDumpSource, TlogSource, merge};
 use crate::record::{MAGIC, RecordError, RecordReader};
 use crate::slam::driver::NoClock;
@@ -16,7 +16,6 @@ use crate::slam::offline::OfflineRun;
 use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::Path;
-use std::sync::Arc;
 
 const TICK_NS: u64 = (super::core::TICK_S * 1e9) as u64;
 
@@ -74,11 +73,11 @@ pub fn replay_file(
         File::open(p).map(BufReader::new).map_err(|source| RecordError::Io { path: p.display().to_string(), source })
     };
     let kind = detect(path)?;
-    let mask = config.map.as_ref().map(|m| m.load_mask()).transpose().map_err(|e| RecordError::Unreadable {
-        path: path.display().to_string(),
-        reason: format!("the configured map: {e}"),
+    let overhead = config.effective_slam().overhead;
+    let source = config.map.as_ref().map(|m| OverheadSource::load(m, &overhead)).transpose().map_err(|e| {
+        RecordError::Unreadable { path: path.display().to_string(), reason: format!("the configured map: {e}") }
     })?;
-    let config = Aided { config, mask: mask.flatten().map(Arc::new) };
+    let config = Aided { config, overhead: source.flatten() };
     match (kind, sonar_dump) {
         (SourceKind::Recording, None) => {
             let mut reader = RecordReader::open(path)?;
@@ -111,10 +110,11 @@ pub fn replay_file(
     }
 }
 
-/// The companion configuration and the structure mask its map names (loaded).
+/// The companion configuration and the structure mask its map names with the configured
+/// registration (loaded).
 pub struct Aided {
     pub config: CompanionConfig,
-    pub mask: Option<Arc<OverheadMap>>,
+    pub overhead: Option<OverheadSource>,
 }
 
 /// Records in time order through the core, ticking every 20 ms of their time.
@@ -126,8 +126,8 @@ pub fn replay_records(
 ) -> Replay {
     let mut core = Companion::new(aided.config, clock);
     core.session.replaying = true;
-    if let Some(mask) = aided.mask {
-        core.aid_with_overhead_map(mask, Box::new(NoClock));
+    if let Some(source) = aided.overhead {
+        core.aid_with_overhead_map(source, Box::new(NoClock));
     }
     let mut warnings = Vec::new();
     let mut estimates = Vec::new();

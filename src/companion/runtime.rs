@@ -9,6 +9,7 @@ use super::link::{Endpoint, run_autopilot_link};
 use super::session::Notice;
 use super::sonar_client::run_sonar_client;
 use crate::autopilot::output::PositionEstimate;
+use crate::overhead::OverheadSource;
 use crate::record::{Recorder, Stream};
 use crate::slam::driver::StageClock;
 use crate::slam::offline::OfflineRun;
@@ -28,7 +29,7 @@ pub enum RuntimeError {
     #[error("the core thread failed")]
     Core,
     #[error("map: {0}")]
-    Map(#[from] crate::overhead::MapError),
+    Map(#[from] crate::overhead::OverheadError),
 }
 
 /// The companion's monotonic clock: nanoseconds since the process started the runtime. Every
@@ -73,7 +74,8 @@ pub struct RunSummary {
 /// Runs until SIGINT or SIGTERM (or `stop` turning true, for in-process use).
 pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Result<RunSummary, RuntimeError> {
     let endpoint = Endpoint::parse(&config.autopilot.connection).map_err(RuntimeError::Endpoint)?;
-    let mask = config.map.as_ref().map(|m| m.load_mask()).transpose()?.flatten().map(Arc::new);
+    let overhead = config.effective_slam().overhead;
+    let source = config.map.as_ref().map(|m| OverheadSource::load(m, &overhead)).transpose()?.flatten();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -89,7 +91,7 @@ pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Resu
         let clock = clock.clone();
         std::thread::Builder::new()
             .name("oislam-core".into())
-            .spawn(move || core_loop(config, mask, clock, from_io, to_link))
+            .spawn(move || core_loop(config, source, clock, from_io, to_link))
             .map_err(RuntimeError::Start)?
     };
     rt.block_on(async {
@@ -192,15 +194,15 @@ fn start_recorder(config: &CompanionConfig) -> (Option<Recorder>, Option<PathBuf
 
 fn core_loop(
     config: CompanionConfig,
-    mask: Option<Arc<crate::overhead::OverheadMap>>,
+    source: Option<OverheadSource>,
     clock: Clock,
     mut from_io: mpsc::Receiver<Input>,
     to_link: mpsc::Sender<Vec<u8>>,
 ) -> RunSummary {
     let (mut recorder, recording, mut recording_failure) = start_recorder(&config);
     let mut companion = Companion::new(config, Box::new(clock.clone()));
-    if let Some(mask) = mask {
-        companion.aid_with_overhead_map(mask, Box::new(clock.clone()));
+    if let Some(source) = source {
+        companion.aid_with_overhead_map(source, Box::new(clock.clone()));
     }
     if let Some(e) = &recording_failure {
         companion.session.say(Notice::warning(format!("oislam: not recording: {e}")));

@@ -4,8 +4,9 @@
 //! SLAM; its result depends only on the query, so the thread's timing changes nothing.
 
 use super::candidate::{Fan, carve};
-use super::map::OverheadMap;
-use super::registration::{DirectRegistration, DirectRegistrationConfig, OverheadRegistration, Rejection};
+use super::map::{MapConfig, MapError, OverheadMap};
+use super::network::{NetworkConfig, NetworkError, NetworkRegistration};
+use super::registration::{AlignmentConfig, DirectRegistration, OverheadRegistration, Rejection};
 use crate::geometry::{Mat3, Point2, Pose2};
 use crate::slam::driver::StageClock;
 use crate::slam::global::GlobalMeasurement;
@@ -14,10 +15,57 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+/// Which implementation of the registration seam registers keyframes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum RegistrationKind {
+    /// The paper's: the network's synthetic overhead image to the candidate.
+    Network,
+    /// The sonar's CFAR points straight to the candidate (no network).
+    #[default]
+    Direct,
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OverheadConfig {
-    pub direct: DirectRegistrationConfig,
+    pub registration: RegistrationKind,
+    /// The alignment to the candidate's outlines both registrations end in.
+    pub alignment: AlignmentConfig,
+    pub network: NetworkConfig,
+}
+
+impl OverheadConfig {
+    /// The configured registration, its network loaded (the error says what is missing).
+    pub fn registration(&self) -> Result<Arc<dyn OverheadRegistration>, NetworkError> {
+        Ok(match self.registration {
+            RegistrationKind::Network => Arc::new(NetworkRegistration::load(&self.network, self.alignment)?),
+            RegistrationKind::Direct => Arc::new(DirectRegistration::new(self.alignment)),
+        })
+    }
+}
+
+/// The overhead map and how keyframes are registered to it.
+#[derive(Clone)]
+pub struct OverheadSource {
+    pub map: Arc<OverheadMap>,
+    pub registration: Arc<dyn OverheadRegistration>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum OverheadError {
+    #[error(transparent)]
+    Map(#[from] MapError),
+    #[error(transparent)]
+    Network(#[from] NetworkError),
+}
+
+impl OverheadSource {
+    /// The mask `map` names (None when it names none) with the registration of `config`.
+    pub fn load(map: &MapConfig, config: &OverheadConfig) -> Result<Option<Self>, OverheadError> {
+        let Some(mask) = map.load_mask()? else { return Ok(None) };
+        Ok(Some(Self { map: Arc::new(mask), registration: config.registration()? }))
+    }
 }
 
 /// What the aiding is asked at a keyframe.
@@ -50,15 +98,15 @@ pub struct OverheadFactor {
 
 pub struct OverheadAiding {
     map: Arc<OverheadMap>,
-    registration: Box<dyn OverheadRegistration>,
+    registration: Arc<dyn OverheadRegistration>,
     /// The sonar head in the vehicle frame.
     mount: Pose2,
     clock: Box<dyn StageClock>,
 }
 
 impl OverheadAiding {
-    pub fn new(map: Arc<OverheadMap>, config: &OverheadConfig, mount: Pose2, clock: Box<dyn StageClock>) -> Self {
-        Self { map, registration: Box::new(DirectRegistration::new(config.direct)), mount, clock }
+    pub fn new(source: OverheadSource, mount: Pose2, clock: Box<dyn StageClock>) -> Self {
+        Self { map: source.map, registration: source.registration, mount, clock }
     }
 
     pub fn map(&self) -> &OverheadMap {

@@ -93,29 +93,38 @@ pub fn carve(map: &OverheadMap, sonar_pose: Pose2, fan: Fan, points: &[Point2]) 
     CandidateImage { grid, sonar_pose, structure, cfar, inside, points: points.to_vec(), on_map }
 }
 
-impl CandidateImage {
-    /// Centres of the structure cells on the structure's outline, over the whole grid: those
-    /// with a 4-neighbour that is not structure (the grid's own edge is not an outline).
-    pub fn outline_points(&self) -> Vec<Point2> {
-        let (w, h) = (CANDIDATE_COLUMNS, CANDIDATE_ROWS);
-        let mut out = Vec::new();
-        for row in 0..h {
-            for col in 0..w {
-                let i = row * w + col;
-                if self.structure[i] == 0 {
-                    continue;
-                }
-                let open = |c: usize, r: usize| self.structure[r * w + c] == 0;
-                let edge = (col > 0 && open(col - 1, row))
-                    || (col + 1 < w && open(col + 1, row))
-                    || (row > 0 && open(col, row - 1))
-                    || (row + 1 < h && open(col, row + 1));
-                if edge {
-                    out.push(self.grid.cell_centre(col, row));
-                }
+/// Centres of the cells of `structure` (row-major on `grid`, 1 = structure) on its outline:
+/// those with a 4-neighbour that is not structure (the grid's own edge is not an outline);
+/// only cells where `within` is 1, when given.
+pub fn outline_points(grid: &SonarGrid, structure: &[u8], within: Option<&[u8]>) -> Vec<Point2> {
+    let (w, h) = (CANDIDATE_COLUMNS, CANDIDATE_ROWS);
+    let mut out = Vec::new();
+    if structure.len() != w * h || within.is_some_and(|m| m.len() != w * h) {
+        return out;
+    }
+    let open = |c: usize, r: usize| structure[r * w + c] == 0;
+    for row in 0..h {
+        for col in 0..w {
+            let i = row * w + col;
+            if structure[i] == 0 || within.is_some_and(|m| m[i] == 0) {
+                continue;
+            }
+            let edge = (col > 0 && open(col - 1, row))
+                || (col + 1 < w && open(col + 1, row))
+                || (row > 0 && open(col, row - 1))
+                || (row + 1 < h && open(col, row + 1));
+            if edge {
+                out.push(grid.cell_centre(col, row));
             }
         }
-        out
+    }
+    out
+}
+
+impl CandidateImage {
+    /// Centres of the structure cells on the structure's outline, over the whole grid.
+    pub fn outline_points(&self) -> Vec<Point2> {
+        outline_points(&self.grid, &self.structure, None)
     }
 
     /// Share of the fan's cells that are structure.

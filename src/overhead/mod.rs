@@ -8,11 +8,13 @@ pub mod candidate;
 mod georef;
 mod grid;
 pub mod map;
+pub mod network;
 pub mod outlines;
 pub mod registration;
 
 pub use aiding::{
-    OverheadAiding, OverheadConfig, OverheadFactor, OverheadOutcome, OverheadQuery, OverheadStats, OverheadWorker,
+    OverheadAiding, OverheadConfig, OverheadError, OverheadFactor, OverheadOutcome, OverheadQuery, OverheadSource,
+    OverheadStats, OverheadWorker, RegistrationKind,
 };
 pub use georef::{Georeference, UtmCoordinate, utm_forward, utm_zone};
 pub use grid::{ImageGrid, MaskClass, write_georeference_files};

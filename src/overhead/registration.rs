@@ -1,7 +1,7 @@
 //! Registration of a keyframe to the overhead map, behind one seam: a candidate image in, the
-//! correction of the carving pose (with its information) out. The direct registration aligns
-//! the sonar's CFAR points to the structure outlines of the candidate; the paper's network is a
-//! second implementation of the same trait.
+//! correction of the carving pose (with its information) out. Both implementations end in the
+//! same alignment to the candidate's structure outlines: the direct registration aligns the
+//! sonar's CFAR points, the paper's network (`network.rs`) the outlines of its synthetic image.
 
 use super::candidate::CandidateImage;
 use crate::geometry::{Mat3, Point2, Pose2, Tangent};
@@ -29,7 +29,7 @@ pub struct Registration {
 pub type StageSeconds = Vec<(&'static str, f64)>;
 
 /// The seam: registers a candidate image (which carries the keyframe's CFAR points).
-pub trait OverheadRegistration: Send {
+pub trait OverheadRegistration: Send + Sync {
     fn name(&self) -> &'static str;
     fn register(
         &self,
@@ -40,9 +40,11 @@ pub trait OverheadRegistration: Send {
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct DirectRegistrationConfig {
+pub struct AlignmentConfig {
     /// Voxel of the outline points, metres.
     pub voxel_size_m: f64,
+    /// Sonar points a keyframe needs (for either registration: a network shown no sonar
+    /// returns can only echo the candidate back).
     pub min_source_points: usize,
     pub min_target_points: usize,
     /// Search window of the initial guess around the carving pose. Wider windows were tried
@@ -63,7 +65,7 @@ pub struct DirectRegistrationConfig {
     pub max_correction_deg: f64,
 }
 
-impl Default for DirectRegistrationConfig {
+impl Default for AlignmentConfig {
     fn default() -> Self {
         Self {
             voxel_size_m: 0.5,
@@ -87,15 +89,85 @@ impl Default for DirectRegistrationConfig {
     }
 }
 
-/// Sonar CFAR points straight to the mask's structure outlines.
-pub struct DirectRegistration {
-    config: DirectRegistrationConfig,
+/// Aligns points in the sonar's frame to the candidate's structure outlines: the consensus
+/// search around the carving pose, ICP, then the gates (overlap, size of the correction,
+/// ambiguity).
+pub struct OutlineAlignment {
+    config: AlignmentConfig,
     icp: Icp,
 }
 
-impl DirectRegistration {
-    pub fn new(config: DirectRegistrationConfig) -> Self {
+impl OutlineAlignment {
+    pub fn new(config: AlignmentConfig) -> Self {
         Self { icp: Icp::new(config.icp), config }
+    }
+
+    pub fn config(&self) -> &AlignmentConfig {
+        &self.config
+    }
+
+    /// Registers `source` (sonar frame) to `candidate`, adding its stages to `seconds`.
+    pub fn align(
+        &self,
+        source: &[Point2],
+        candidate: &CandidateImage,
+        now: &dyn Fn() -> f64,
+        seconds: &mut StageSeconds,
+    ) -> Result<Registration, Rejection> {
+        let c = &self.config;
+        let t0 = now();
+        let target: Vec<Point2> = voxel_downsample(&candidate.outline_points(), c.voxel_size_m);
+        let t1 = now();
+        seconds.push(("outline", t1 - t0));
+        if candidate.points.len() < c.min_source_points || source.len() < c.min_source_points {
+            return Err("too few sonar points");
+        }
+        if target.len() < c.min_target_points {
+            return Err("too little structure in the footprint");
+        }
+        let aligned = (|| {
+            let grid = ConsensusGrid::new(&target, c.search.cell_m, c.search.consensus_distance_m)?;
+            let scored = grid.score_window(source, &Pose2::IDENTITY, &c.search);
+            let best = scored.best();
+            let target = ScanTarget::new(target.clone())?;
+            let r = self.icp.align(source, &target, scored.poses[best])?;
+            let rival = strongest_rival(&scored, best, &r.transform, &r.information, &c.search);
+            Some((r, target, rival))
+        })();
+        let t2 = now();
+        seconds.push(("icp", t2 - t1));
+        let Some((r, target, rival)) = aligned else { return Err("icp failed") };
+        let overlap = target.overlap(source, &r.transform, c.overlap_distance_m);
+        seconds.push(("overlap", now() - t2));
+        if r.transform.translation().norm() > c.max_correction_m
+            || r.transform.yaw.abs() > c.max_correction_deg.to_radians()
+        {
+            return Err("correction too large");
+        }
+        if overlap < c.min_overlap {
+            return Err("overlap too small");
+        }
+        if rival >= c.ambiguity_ratio {
+            return Err("ambiguous");
+        }
+        Ok(Registration {
+            correction: r.transform,
+            information: r.information,
+            overlap,
+            source_points: source.len(),
+            target_points: target.points.len(),
+        })
+    }
+}
+
+/// Sonar CFAR points straight to the mask's structure outlines.
+pub struct DirectRegistration {
+    alignment: OutlineAlignment,
+}
+
+impl DirectRegistration {
+    pub fn new(config: AlignmentConfig) -> Self {
+        Self { alignment: OutlineAlignment::new(config) }
     }
 }
 
@@ -109,52 +181,9 @@ impl OverheadRegistration for DirectRegistration {
         candidate: &CandidateImage,
         now: &dyn Fn() -> f64,
     ) -> (Result<Registration, Rejection>, StageSeconds) {
-        let c = &self.config;
         let mut seconds = Vec::new();
-        let t0 = now();
-        let target: Vec<Point2> = voxel_downsample(&candidate.outline_points(), c.voxel_size_m);
-        let t1 = now();
-        seconds.push(("outline", t1 - t0));
-        let source = &candidate.points;
-        if source.len() < c.min_source_points {
-            return (Err("too few sonar points"), seconds);
-        }
-        if target.len() < c.min_target_points {
-            return (Err("too little structure in the footprint"), seconds);
-        }
-        let aligned = (|| {
-            let grid = ConsensusGrid::new(&target, c.search.cell_m, c.search.consensus_distance_m)?;
-            let scored = grid.score_window(source, &Pose2::IDENTITY, &c.search);
-            let best = scored.best();
-            let target = ScanTarget::new(target.clone())?;
-            let r = self.icp.align(source, &target, scored.poses[best])?;
-            let rival = strongest_rival(&scored, best, &r.transform, &r.information, &c.search);
-            Some((r, target, rival))
-        })();
-        let t2 = now();
-        seconds.push(("icp", t2 - t1));
-        let Some((r, target, rival)) = aligned else { return (Err("icp failed"), seconds) };
-        let overlap = target.overlap(source, &r.transform, c.overlap_distance_m);
-        seconds.push(("overlap", now() - t2));
-        if r.transform.translation().norm() > c.max_correction_m
-            || r.transform.yaw.abs() > c.max_correction_deg.to_radians()
-        {
-            return (Err("correction too large"), seconds);
-        }
-        if overlap < c.min_overlap {
-            return (Err("overlap too small"), seconds);
-        }
-        if rival >= c.ambiguity_ratio {
-            return (Err("ambiguous"), seconds);
-        }
-        let reg = Registration {
-            correction: r.transform,
-            information: r.information,
-            overlap,
-            source_points: source.len(),
-            target_points: target.points.len(),
-        };
-        (Ok(reg), seconds)
+        let r = self.alignment.align(&candidate.points, candidate, now, &mut seconds);
+        (r, seconds)
     }
 }
 
@@ -228,7 +257,7 @@ mod tests {
     fn register(centres: &[Point2]) -> Result<Registration, Rejection> {
         let fan = Fan { min_bearing: -65f64.to_radians(), max_bearing: 65f64.to_radians(), range_m: 20.0 };
         let c = carve(&pilings(centres), Pose2::IDENTITY, fan, &returns(centres));
-        DirectRegistration::new(DirectRegistrationConfig::default()).register(&c, &|| 0.0).0
+        DirectRegistration::new(AlignmentConfig::default()).register(&c, &|| 0.0).0
     }
 
     #[test]

@@ -2,6 +2,7 @@
 //! the vehicle and its sensors, and missions that produce recordings.
 
 pub mod builtin;
+pub mod dataset;
 pub mod export;
 pub mod generate;
 pub mod mission;

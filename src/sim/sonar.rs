@@ -250,6 +250,15 @@ impl SonarSynthesizer {
         Self { model, fire, device, range, res, n_rows, bearings, lobes, row_gain, ln_exponential, output_lut }
     }
 
+    /// The field of view every ping of this synthesiser has.
+    pub fn fan(&self) -> crate::sonar::Fan {
+        crate::sonar::Fan {
+            min_bearing: self.bearings.first().copied().unwrap_or(0.0),
+            max_bearing: self.bearings.last().copied().unwrap_or(0.0),
+            range_m: self.n_rows as f64 * self.res,
+        }
+    }
+
     /// Synthesises one ping at `geometry`; `rng` supplies the speckle and noise.
     pub fn synthesize<R: Rng>(&self, scene: &AcousticScene, geometry: &PingGeometry, rng: &mut R) -> PolarImage {
         let model = &self.model;

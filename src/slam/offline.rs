@@ -10,14 +10,13 @@ use crate::autopilot::TelemetrySample;
 use crate::autopilot::intake::{BootClock, MavlinkFramer, sample_of};
 use crate::eval::metrics::Trajectory;
 use crate::geometry::Pose2;
-use crate::overhead::{OverheadAiding, OverheadMap, OverheadOutcome, OverheadQuery, OverheadStats, OverheadWorker};
+use crate::overhead::{OverheadAiding, OverheadOutcome, OverheadQuery, OverheadSource, OverheadStats, OverheadWorker};
 use crate::record::{GroundTruth, RecordError, RecordReader, Stream};
 use crate::sonar::protocol::Message;
 use crate::sonar::{Framer, PolarImage};
 use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega::MavMessage;
 use std::path::Path;
-use std::sync::Arc;
 
 /// What a run produced besides the driver's own state.
 pub struct OfflineRun {
@@ -41,7 +40,7 @@ pub struct OfflineRun {
 /// correct it (None: the baseline, anchored at the same fix).
 pub struct MapAiding {
     pub fix: InitialFix,
-    pub map: Option<Arc<OverheadMap>>,
+    pub overhead: Option<OverheadSource>,
     /// The aiding's own clock for its stage timings (it runs on its own thread).
     pub clock: Box<dyn StageClock>,
 }
@@ -186,10 +185,10 @@ impl Feeder {
     /// Anchors SLAM at the map's initial fix and, with a map, adds the overhead-image factors.
     pub fn aid(&mut self, aiding: MapAiding) {
         self.slam.set_initial_fix(aiding.fix);
-        if let Some(map) = aiding.map {
+        if let Some(source) = aiding.overhead {
             let p = &self.slam.config().projection;
             let mount = Pose2::new(p.sonar_x_m, p.sonar_y_m, p.sonar_yaw_deg.to_radians());
-            let aid = OverheadAiding::new(map, &self.slam.config().overhead, mount, aiding.clock);
+            let aid = OverheadAiding::new(source, mount, aiding.clock);
             self.overhead = Some((OverheadWorker::spawn(aid), OverheadStats::default()));
         }
     }

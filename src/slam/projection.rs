@@ -58,6 +58,11 @@ impl Projector {
         Self { config, mounting }
     }
 
+    /// The sonar head in the vehicle frame.
+    pub fn mounting(&self) -> Pose2 {
+        self.mounting
+    }
+
     /// Detections of `img` as points in the vehicle frame, down-sampled and filtered.
     pub fn project(&self, img: &PolarImage, detections: &[(usize, usize)]) -> Vec<Point2> {
         self.filter(&self.points(img, detections))
