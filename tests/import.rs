@@ -5,7 +5,7 @@ mod common;
 
 use oislam::autopilot::intake::MavlinkFramer;
 use oislam::geometry::Point2;
-use oislam::record::import::{import_oculus_dump, import_tlog};
+use oislam::record::import::{TlogReader, import_mavlink_raw, import_oculus_dump, import_tlog};
 use oislam::record::{RecordReader, RecordWriter, Stream};
 use oislam::sim::mission::{MissionConfig, SIM_EPOCH_UNIX_NS, run_mission};
 use oislam::sim::{Trajectory, builtin_world};
@@ -151,4 +151,76 @@ fn the_real_bluerov2_tlog_imports_as_pymavlink_reads_it_and_replays_with_the_rig
     let found: Vec<&str> = notices.lines().filter(|l| l.starts_with("autopilot found")).collect();
     assert_eq!(found, vec!["autopilot found: system 1 component 1"], "{notices}");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A raw serial capture of the same link: the real tlog's frames back to back without their
+/// times, with line noise between some of them. Every frame comes back in order; the
+/// autopilot's timed messages carry their own boot time; the rest are timed between them.
+#[test]
+fn a_raw_mavlink_capture_imports_every_frame_timed_from_the_autopilots_boot_clock() {
+    let Some(path) = common::shared_data("tlog/bluerov2-surface-ardusub-4.1.1.tlog") else { return };
+    let mut tlog = TlogReader::default();
+    tlog.push(&std::fs::read(&path).unwrap());
+    let mut frames = Vec::new();
+    while let Some((_, f)) = tlog.next_entry() {
+        frames.push(f);
+    }
+    let mut raw = Vec::new();
+    let mut noise = 0u64;
+    for (i, f) in frames.iter().enumerate() {
+        if i % 97 == 0 {
+            // What a serial line gives between frames: stray bytes, a start byte among them.
+            raw.extend([0x00, 0xFD, 0x13, 0x55]);
+            noise += 4;
+        }
+        raw.extend(f);
+    }
+    let mut out = Vec::new();
+    let w = RecordWriter::new(&mut out, "raw", 0, Default::default()).unwrap();
+    let summary = import_mavlink_raw(&raw[..], w).unwrap();
+    let mut reader = RecordReader::new(&out[..], "raw");
+    let mut back = Vec::new();
+    while let Some(r) = reader.next_record().unwrap() {
+        back.push((r.t_ns, r.payload));
+    }
+    // Frames the ArduPilot dialect decodes come back, in order, byte for byte.
+    let mut decodable = Vec::new();
+    let mut framer = MavlinkFramer::new();
+    for f in &frames {
+        framer.push(f);
+        while let Some((bytes, _, _)) = framer.next_frame() {
+            decodable.push(bytes);
+        }
+    }
+    assert_eq!(back.len(), decodable.len());
+    assert!(back.iter().zip(&decodable).all(|((_, b), f)| b == f));
+    assert!(summary.skipped_bytes >= noise, "{summary:?}");
+    assert!(back.windows(2).all(|w| w[0].0 <= w[1].0), "times never step back");
+    // The autopilot's ATTITUDE keeps its own time_boot_ms.
+    let (mut attitude, mut exact) = (0usize, 0usize);
+    let mut framer = MavlinkFramer::new();
+    for (t, b) in &back {
+        framer.push(b);
+        while let Some((h, m)) = framer.next_message() {
+            if let (1, mavlink::dialects::ardupilotmega::MavMessage::ATTITUDE(a)) = (h.component_id, &m) {
+                attitude += 1;
+                exact += ((*t as i64 - a.time_boot_ms as i64 * 1_000_000).abs() < 1_000_000) as usize;
+            }
+        }
+    }
+    assert_eq!(attitude, 5245);
+    assert!(exact as f64 >= 0.99 * attitude as f64, "{exact} of {attitude}");
+    let timed = back.len() as u64 - summary.interpolated;
+    eprintln!(
+        "raw capture: {} frames, {} bytes skipped, {} timed from boot time, {} interpolated, span {:.1} s",
+        back.len(),
+        summary.skipped_bytes,
+        timed,
+        summary.interpolated,
+        (back.last().unwrap().0 - back[0].0) as f64 * 1e-9
+    );
+    assert!(summary.interpolated > 0 && timed > 5245);
+    // The log is 263 s long; its boot clock spans the same.
+    let span = (back.last().unwrap().0 - back[0].0) as f64 * 1e-9;
+    assert!((200.0..300.0).contains(&span), "{span}");
 }

@@ -35,24 +35,43 @@ impl MavlinkFramer {
     }
 
     pub fn push(&mut self, bytes: &[u8]) {
-        self.buf.extend_from_slice(bytes);
-        // Never hold more than a few frames of garbage.
+        // Never hold more than a few frames of what earlier pushes left unread (the bytes just
+        // pushed are all kept: a capture read in large chunks is whole frames).
         if self.buf.len() > 64 * MAX_FRAME && !self.buf.starts_with(&[STX_V2]) && !self.buf.starts_with(&[STX_V1]) {
             let keep = self.buf.len() - MAX_FRAME;
             self.skipped_bytes += keep as u64;
             self.buf.drain(..keep);
         }
+        self.buf.extend_from_slice(bytes);
     }
 
     /// The whole, checksum-valid frame at the start of `buf`, decoded.
     fn decode_at(buf: &[u8]) -> Option<(MavHeader, MavMessage)> {
         let len = frame_len(buf)?;
-        let version = if buf[0] == STX_V2 { mavlink::MavlinkVersion::V2 } else { mavlink::MavlinkVersion::V1 };
-        MavlinkReader::new(buf.get(..len)?).read_message::<MavMessage>(version).ok()
+        let v2 = buf[0] == STX_V2;
+        let version = if v2 { mavlink::MavlinkVersion::V2 } else { mavlink::MavlinkVersion::V1 };
+        let (header, message) = MavlinkReader::new(buf.get(..len)?).read_message::<MavMessage>(version).ok()?;
+        // The reader resynchronises inside what it is given: a damaged frame at the start
+        // could hand back a whole frame found behind it. Only the frame at the start counts.
+        let (seq, ids, id) = if v2 {
+            (buf[4], (buf[5], buf[6]), u32::from_le_bytes([buf[7], buf[8], buf[9], 0]))
+        } else {
+            (buf[2], (buf[3], buf[4]), buf[5] as u32)
+        };
+        use mavlink::Message;
+        let at_start = header.sequence == seq
+            && (header.system_id, header.component_id) == (ids.0 as u32, ids.1)
+            && message.message_id() == id;
+        at_start.then_some((header, message))
     }
 
     /// The next message, or `None` when more bytes are needed.
     pub fn next_message(&mut self) -> Option<(MavHeader, MavMessage)> {
+        self.next_frame().map(|(_, header, message)| (header, message))
+    }
+
+    /// The next frame's bytes with its message, or `None` when more bytes are needed.
+    pub fn next_frame(&mut self) -> Option<(Vec<u8>, MavHeader, MavMessage)> {
         loop {
             let start = self.buf.iter().position(|&b| b == STX_V2 || b == STX_V1);
             match start {
@@ -79,10 +98,10 @@ impl MavlinkFramer {
                 continue;
             }
             match Self::decode_at(&self.buf[..len]) {
-                Some(m) => {
-                    self.buf.drain(..len);
+                Some((header, message)) => {
+                    let bytes = self.buf.drain(..len).collect();
                     self.frames += 1;
-                    return Some(m);
+                    return Some((bytes, header, message));
                 }
                 None => {
                     // Not a frame here after all (or a damaged one): resume one byte on.

@@ -1,10 +1,14 @@
 //! Other people's recordings into ours: MAVLink telemetry logs (`.tlog`, as QGroundControl and
 //! MAVProxy write them: each frame preceded by its receive time as a big-endian u64 of
-//! microseconds since the Unix epoch) and raw Oculus TCP dumps (messages back to back, no
-//! times). Both parsers are push-bytes / pull-items, bounded and resynchronising.
+//! microseconds since the Unix epoch), raw MAVLink serial captures (frames back to back, no
+//! container, no times: timed from the autopilot's own boot-time fields) and raw Oculus TCP
+//! dumps (messages back to back, no times). Every parser is push-bytes / pull-items, bounded
+//! and resynchronising.
 
 use super::{RecordError, RecordWriter, Stream};
+use crate::autopilot::intake::MavlinkFramer;
 use crate::sonar::Framer;
+use mavlink::dialects::ardupilotmega as mav;
 use std::io::{Read, Write};
 
 const STX_V2: u8 = 0xFD;
@@ -63,6 +67,8 @@ impl TlogReader {
 pub struct ImportSummary {
     pub records: u64,
     pub skipped_bytes: u64,
+    /// Records without a time of their own, timed between their neighbours (raw captures).
+    pub interpolated: u64,
 }
 
 /// One item of another tool's log, as a record of ours.
@@ -221,6 +227,130 @@ impl<R: Read> Iterator for OculusDumpSource<R> {
     }
 }
 
+/// The autopilot's boot time a message states (seconds), for the messages that carry one. Only
+/// the autopilot's own (component 1): a GCS or a companion on the same link has another clock.
+fn boot_time_s(header: &mavlink::MavHeader, message: &mav::MavMessage) -> Option<f64> {
+    if header.component_id != 1 {
+        return None;
+    }
+    let ms = match message {
+        mav::MavMessage::ATTITUDE(m) => m.time_boot_ms,
+        mav::MavMessage::SYSTEM_TIME(m) => m.time_boot_ms,
+        mav::MavMessage::SCALED_PRESSURE(m) => m.time_boot_ms,
+        mav::MavMessage::SCALED_PRESSURE2(m) => m.time_boot_ms,
+        mav::MavMessage::SCALED_IMU(m) => m.time_boot_ms,
+        mav::MavMessage::SCALED_IMU2(m) => m.time_boot_ms,
+        mav::MavMessage::GLOBAL_POSITION_INT(m) => m.time_boot_ms,
+        mav::MavMessage::RC_CHANNELS(m) => m.time_boot_ms,
+        mav::MavMessage::NAMED_VALUE_FLOAT(m) => m.time_boot_ms,
+        _ => return None,
+    };
+    Some(ms as f64 * 1e-3)
+}
+
+/// At most this many frames wait for the next timed one; beyond, they take the last time.
+const MAX_UNTIMED: usize = 4096;
+/// A boot time this far behind the last is a reboot: the clock carries on from where it was.
+const REBOOT_S: f64 = 5.0;
+
+/// A raw MAVLink capture (a serial link's bytes, no container), streamed: frames resynchronised
+/// past garbage and damaged frames, timed from the autopilot's boot-time fields (continuous
+/// across reboots) and, for frames without one, interpolated by position between the timed
+/// frames around them.
+pub struct MavlinkRawSource<R: Read> {
+    input: Chunked<R>,
+    framer: MavlinkFramer,
+    /// Frames waiting for the next timed frame.
+    untimed: std::collections::VecDeque<(Vec<u8>, u64)>,
+    ready: std::collections::VecDeque<Imported>,
+    /// The last timed frame's time on the output clock, and the boot time it was read from.
+    last: Option<(f64, f64)>,
+    /// Added to boot times: the clock before the last reboot.
+    epoch_s: f64,
+    pub summary: ImportSummary,
+}
+
+impl<R: Read> MavlinkRawSource<R> {
+    pub fn new(input: R) -> Self {
+        Self {
+            input: Chunked::new(input, "mavlink capture"),
+            framer: MavlinkFramer::new(),
+            untimed: Default::default(),
+            ready: Default::default(),
+            last: None,
+            epoch_s: 0.0,
+            summary: ImportSummary::default(),
+        }
+    }
+
+    fn emit(&mut self, bytes: Vec<u8>, t_s: f64, offset: u64) {
+        self.summary.records += 1;
+        let t_ns = (t_s.max(0.0) * 1e9).round() as u64;
+        self.ready.push_back(Imported { stream: Stream::Mavlink, t_ns, bytes, offset });
+    }
+
+    /// Times the waiting frames between the last timed frame and one at `t_s` (or at the last
+    /// time when `t_s` is None: the end, or too many waiting).
+    fn release(&mut self, t_s: Option<f64>) {
+        let n = self.untimed.len();
+        let from = self.last.map(|l| l.0);
+        for (i, (bytes, offset)) in std::mem::take(&mut self.untimed).into_iter().enumerate() {
+            let t = match (from, t_s) {
+                (Some(a), Some(b)) => a + (b - a) * (i + 1) as f64 / (n + 1) as f64,
+                (Some(a), None) => a,
+                (None, Some(b)) => b,
+                (None, None) => 0.0,
+            };
+            self.summary.interpolated += 1;
+            self.emit(bytes, t, offset);
+        }
+    }
+
+    fn take(&mut self, bytes: Vec<u8>, header: mavlink::MavHeader, message: mav::MavMessage) {
+        let offset = self.input.offset;
+        let Some(boot) = boot_time_s(&header, &message) else {
+            self.untimed.push_back((bytes, offset));
+            if self.untimed.len() >= MAX_UNTIMED {
+                self.release(None);
+            }
+            return;
+        };
+        if let Some((t, last_boot)) = self.last
+            && boot < last_boot - REBOOT_S
+        {
+            self.epoch_s = t;
+        }
+        // Fields of different messages are sampled at different instants: never step back.
+        let t = (self.epoch_s + boot).max(self.last.map_or(f64::NEG_INFINITY, |l| l.0));
+        self.release(Some(t));
+        self.last = Some((t, boot));
+        self.emit(bytes, t, offset);
+    }
+}
+
+impl<R: Read> Iterator for MavlinkRawSource<R> {
+    type Item = Result<Imported, RecordError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            if let Some(r) = self.ready.pop_front() {
+                return Some(Ok(r));
+            }
+            if let Some((bytes, header, message)) = self.framer.next_frame() {
+                self.take(bytes, header, message);
+                continue;
+            }
+            self.summary.skipped_bytes = self.framer.skipped_bytes;
+            match self.input.next_chunk() {
+                Ok(Some(chunk)) => self.framer.push(&chunk),
+                Ok(None) if !self.untimed.is_empty() => self.release(None),
+                Ok(None) => return None,
+                Err(e) => return Some(Err(e)),
+            }
+        }
+    }
+}
+
 /// Two time-ordered sources as one, in time order.
 pub fn merge<A, B>(a: A, b: B) -> impl Iterator<Item = Result<Imported, RecordError>>
 where
@@ -255,6 +385,13 @@ fn write_all<W: Write>(
 /// A tlog as a recording of the MAVLink stream.
 pub fn import_tlog<R: Read, W: Write>(input: R, output: RecordWriter<W>) -> Result<ImportSummary, RecordError> {
     let mut source = TlogSource::new(input);
+    write_all(source.by_ref(), output)?;
+    Ok(source.summary)
+}
+
+/// A raw MAVLink capture as a recording of the MAVLink stream.
+pub fn import_mavlink_raw<R: Read, W: Write>(input: R, output: RecordWriter<W>) -> Result<ImportSummary, RecordError> {
+    let mut source = MavlinkRawSource::new(input);
     write_all(source.by_ref(), output)?;
     Ok(source.summary)
 }
