@@ -1,9 +1,13 @@
 #!/usr/bin/env python3
 """The overhead-image table of docs/results.md: the eight fly-throughs (seeds 0-3 of
-fly-through-lr and fly-through-rl in val-marina), proposed (OI factors) against the baseline
-anchored at the same perturbed initial fix, on the same recordings.
+fly-through-lr and fly-through-rl in val-marina), each registration (network: the paper's;
+direct: the sonar points to the mask) against the baseline anchored at the same perturbed
+initial fix, on the same recordings.
 
-    python3 benches/fly_through_table.py [--work DIR] [--config SLAM.toml] [--seeds 0,1,2,3] [--outlines]
+    python3 benches/fly_through_table.py [--work DIR] [--world W] [--config SLAM.toml] [--seeds 0,1,2,3]
+        [--methods network,direct,baseline] [--outlines]
+
+"OI wrong" counts accepted overhead-image factors more than 1 m or 2 deg from the truth.
 
 Recordings are simulated once into DIR (default out/fly-through-table) and reused. Prints one
 row per run and the means, from each run's report.json (`slam_metrics`: relative to the first
@@ -44,10 +48,10 @@ def relative(a, b):
     return (c * dx + s * dy, -s * dx + c * dy)
 
 
-def fix_floor(d):
+def fix_floor(d, method):
     truth = read_tum(os.path.join(d, "ground_truth.tum"))
     times = [r[0] for r in truth]
-    keys = [truth[min(bisect.bisect_left(times, k[0]), len(truth) - 1)] for k in read_tum(os.path.join(d, "proposed", "keyframes.tum"))]
+    keys = [truth[min(bisect.bisect_left(times, k[0]), len(truth) - 1)] for k in read_tum(os.path.join(d, method, "keyframes.tum"))]
     fix = tomllib.load(open(os.path.join(d, "map.toml"), "rb"))
     start = truth[0]
     # The first keyframe as the graph holds it before any factor: the fix moved by the true motion.
@@ -72,60 +76,87 @@ def outlines_map(d):
     return path
 
 
-def one(work, trajectory, seed, config, outlines=False):
+def wrong_accepted(d, method_dir):
+    """Accepted overhead-image factors more than 1 m or 2 deg from the truth at their keyframe."""
+    csv = os.path.join(method_dir, "overhead_factors.csv")
+    if not os.path.exists(csv):
+        return 0
+    truth = read_tum(os.path.join(d, "ground_truth.tum"))
+    times = [r[0] for r in truth]
+    wrong = 0
+    for line in open(csv).read().splitlines()[1:]:
+        f = line.split(",")
+        if f[2] != "registered" or f[-1] != "true":
+            continue
+        t, n, e, yaw = (float(f[i]) for i in (1, 3, 4, 5))
+        g = truth[min(bisect.bisect_left(times, t), len(truth) - 1)]
+        dyaw = math.degrees(math.atan2(math.sin(yaw - g[3]), math.cos(yaw - g[3])))
+        wrong += math.hypot(n - g[1], e - g[2]) > 1.0 or abs(dyaw) > 2.0
+    return wrong
+
+
+def one(work, world, trajectory, seed, config, methods, outlines=False, reuse=False):
     d = os.path.join(work, f"{trajectory}-{seed}")
     if not all(os.path.exists(os.path.join(d, f)) for f in ("mission.oisrec", "outlines.geojson")):
-        run([OISLAM, "sim", "--world", "val-marina", "--trajectory", trajectory, "--seed", str(seed), "--out", d])
+        run([OISLAM, "sim", "--world", world, "--trajectory", trajectory, "--seed", str(seed), "--out", d])
     extra = ["--config", config] if config else []
     out = {}
-    for method, flags in (("proposed", []), ("baseline", ["--no-oi"])):
+    for method in methods:
+        flags = ["--no-oi"] if method == "baseline" else ["--registration", method]
         o = os.path.join(d, method)
-        m = outlines_map(d) if outlines and method == "proposed" else os.path.join(d, "map.toml")
-        run([OISLAM, "slam", os.path.join(d, "mission.oisrec"), "--map", m, *flags, *extra, "--out", o])
+        m = outlines_map(d) if outlines and method != "baseline" else os.path.join(d, "map.toml")
+        if not (reuse and os.path.exists(os.path.join(o, "report.json"))):
+            run([OISLAM, "slam", os.path.join(d, "mission.oisrec"), "--map", m, *flags, *extra, "--out", o])
         out[method] = json.load(open(os.path.join(o, "report.json")))
-    out["floor"] = fix_floor(d)
+        out[method]["wrong_accepted"] = wrong_accepted(d, o)
+    out["floor"] = fix_floor(d, methods[0])
     return trajectory, seed, out
+
+
+COLUMNS = {
+    "rel MAE m": lambda r: r["slam_metrics"]["position_mae_m"],
+    "rel RMSE m": lambda r: r["slam_metrics"]["position_rmse_m"],
+    "yaw MAE deg": lambda r: r["slam_metrics"]["yaw_mae_deg"],
+    "map MAE m": lambda r: r["slam_absolute_metrics"]["position_mae_m"],
+    "map yaw MAE deg": lambda r: r["slam_absolute_metrics"]["yaw_mae_deg"],
+    "OI accepted": lambda r: (r.get("global_factors") or {}).get("accepted", 0),
+    "OI wrong": lambda r: r["wrong_accepted"],
+}
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--work", default="out/fly-through-table")
+    ap.add_argument("--world", default="val-marina", help="built-in world or world file (fly-throughs need val-marina's layout)")
     ap.add_argument("--config")
     ap.add_argument("--seeds", default="0,1,2,3")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--outlines", action="store_true")
+    ap.add_argument("--methods", default="network,baseline", help="comma-separated: network, direct, baseline")
+    ap.add_argument("--reuse", action="store_true", help="keep the reports of runs already in --work")
     a = ap.parse_args()
     seeds = [int(s) for s in a.seeds.split(",")]
+    methods = a.methods.split(",")
     jobs = [(t, s) for t in ("fly-through-lr", "fly-through-rl") for s in seeds]
     with concurrent.futures.ThreadPoolExecutor(a.jobs) as pool:
-        rows = list(pool.map(lambda j: one(a.work, j[0], j[1], a.config, a.outlines), jobs))
-    cols = ["rel MAE m", "rel RMSE m", "yaw MAE deg", "map MAE m", "OI accepted", "fix floor m"]
-    print("| mission | seed | " + " | ".join(c if c in ("OI accepted", "fix floor m") else f"{c} (P / B)" for c in cols) + " |")
-    print("|---|---:|" + "---:|" * len(cols))
-    sums = [[0.0, 0.0] for _ in cols]
+        rows = list(pool.map(lambda j: one(a.work, a.world, j[0], j[1], a.config, methods, a.outlines, a.reuse), jobs))
+    cols = list(COLUMNS)
+    print("| mission | seed | method | " + " | ".join(cols) + " | fix floor m |")
+    print("|---|---:|---|" + "---:|" * (len(cols) + 1))
+    sums = {m: [0.0] * len(cols) for m in methods}
     for t, s, out in rows:
-        cells = []
-        for i, c in enumerate(cols):
-            pair = []
-            for m in ("proposed", "baseline"):
-                r = out[m]
-                v = {
-                    "rel MAE m": lambda: r["slam_metrics"]["position_mae_m"],
-                    "rel RMSE m": lambda: r["slam_metrics"]["position_rmse_m"],
-                    "yaw MAE deg": lambda: r["slam_metrics"]["yaw_mae_deg"],
-                    "map MAE m": lambda: r["slam_absolute_metrics"]["position_mae_m"],
-                    "OI accepted": lambda: (r.get("global_factors") or {}).get("accepted", 0),
-                    "fix floor m": lambda: out["floor"],
-                }[c]()
-                pair.append(v)
-            for k in range(2):
-                sums[i][k] += pair[k]
-            single = c in ("OI accepted", "fix floor m")
-            cells.append(f"{pair[0]:.3f} / {pair[1]:.3f}" if not single else f"{pair[0]:.3g}")
-        print(f"| {t} | {s} | " + " | ".join(cells) + " |")
+        for m in methods:
+            vals = [COLUMNS[c](out[m]) for c in cols]
+            sums[m] = [a + b for a, b in zip(sums[m], vals)]
+            print(f"| {t} | {s} | {m} | " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in vals) + f" | {out['floor']:.3f} |")
     n = len(rows)
-    means = [f"{p / n:.3f} / {b / n:.3f}" if c not in ("OI accepted", "fix floor m") else f"{p / n:.3g}" for c, (p, b) in zip(cols, sums)]
-    print("| **mean** | | " + " | ".join(means) + " |")
+    print()
+    print(f"mean of {n} runs ({a.world}):")
+    print("| method | " + " | ".join(cols) + " |")
+    print("|---|" + "---:|" * len(cols))
+    for m in methods:
+        print(f"| {m} | " + " | ".join(f"{v / n:.3f}" if c not in ("OI accepted", "OI wrong") else f"{v / n:.3g}" for c, v in zip(cols, sums[m])) + " |")
+    print(f"fix floor (mean): {sum(out['floor'] for _, _, out in rows) / n:.3f} m")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ use oislam::eval::metrics::{Trajectory, evaluate, evaluate_laps};
 use oislam::eval::pictures::{Track, overlay_picture, ping_fan_picture, ping_polar_picture, save_png, world_picture};
 use oislam::geometry::Point2;
 use oislam::overhead::{MapConfig, OverheadConfig, OverheadMap, OverheadSource, RegistrationKind};
-use oislam::record::import::{import_oculus_dump, import_tlog};
+use oislam::record::import::{import_mavlink_raw, import_oculus_dump, import_tlog};
 use oislam::record::{RecordReader, RecordWriter, Stream};
 use oislam::sim::dataset::{DatasetConfig, SampleMaker, world_mask, write_dataset};
 use oislam::sim::export::write_simulation;
@@ -41,6 +41,9 @@ enum Command {
         long: bool,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// How the proposed method registers keyframes to the map.
+        #[arg(long, default_value = "network")]
+        registration: RegistrationKind,
     },
     /// Simulate a mission and write its recording and ground truth.
     Sim {
@@ -172,6 +175,13 @@ enum ImportSource {
         #[arg(long)]
         out: PathBuf,
     },
+    /// A raw MAVLink capture of a serial link (`cat /dev/ttyACM0 > dump.bin`): frames back to
+    /// back without times, timed from the autopilot's boot-time fields.
+    MavlinkRaw {
+        file: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Oculus messages as received on TCP, back to back (e.g. `oc_client -o`).
     Oculus {
         file: PathBuf,
@@ -236,7 +246,7 @@ fn main() -> std::process::ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Demo { out, long, seed } => demo(&out, long, seed),
+        Command::Demo { out, long, seed, registration } => demo(&out, long, seed, registration),
         Command::Sim { world, trajectory, seed, config, image_resolution, out } => {
             simulate(&world, &trajectory, seed, config.as_deref(), image_resolution, &out)
         }
@@ -302,13 +312,14 @@ fn run(cli: Cli) -> Result<()> {
 /// long-distance mission), run the proposed method (overhead-image factors) and the baseline
 /// (the same SLAM without them, anchored at the same initial fix) on the same recordings,
 /// print the paper's Table I and draw each mission's overlay.
-fn demo(out: &Path, long: bool, seed: u64) -> Result<()> {
+fn demo(out: &Path, long: bool, seed: u64, registration: RegistrationKind) -> Result<()> {
     let missions: &[(&str, &str)] = if long {
         &[("val-loop", "long-distance")]
     } else {
         &[("val-marina", "fly-through-lr"), ("val-marina", "fly-through-rl")]
     };
-    let config = SlamConfig::default();
+    let mut config = SlamConfig::default();
+    config.overhead.registration = registration;
     let mut rows = Vec::new();
     let mut lap_tables = Vec::new();
     for (world_name, trajectory) in missions {
@@ -467,7 +478,9 @@ fn map_check(file: &Path, preview: Option<PathBuf>) -> Result<()> {
 
 fn import(source: ImportSource) -> Result<()> {
     let (file, out) = match &source {
-        ImportSource::Tlog { file, out } | ImportSource::Oculus { file, out, .. } => (file, out),
+        ImportSource::Tlog { file, out }
+        | ImportSource::MavlinkRaw { file, out }
+        | ImportSource::Oculus { file, out, .. } => (file, out),
     };
     let input =
         std::io::BufReader::new(std::fs::File::open(file).with_context(|| format!("reading {}", file.display()))?);
@@ -478,6 +491,7 @@ fn import(source: ImportSource) -> Result<()> {
     let writer = RecordWriter::new(output, &out.display().to_string(), 0, meta)?;
     let summary = match source {
         ImportSource::Tlog { .. } => import_tlog(input, writer)?,
+        ImportSource::MavlinkRaw { .. } => import_mavlink_raw(input, writer)?,
         ImportSource::Oculus { rate_hz, .. } => {
             if !(0.1..=100.0).contains(&rate_hz) {
                 bail!("--rate-hz {rate_hz} is outside 0.1..=100");
@@ -491,6 +505,12 @@ fn import(source: ImportSource) -> Result<()> {
         out.display(),
         summary.skipped_bytes
     );
+    if summary.interpolated > 0 {
+        println!(
+            "{} of them carry no boot time of their own and were timed between their neighbours",
+            summary.interpolated
+        );
+    }
     Ok(())
 }
 

@@ -5,8 +5,8 @@
 
 use oislam::eval::metrics::{AbsoluteMetrics, evaluate_absolute};
 use oislam::geometry::Point2;
-use oislam::overhead::registration::{AlignmentConfig, DirectRegistration};
-use oislam::overhead::{MapConfig, OverheadMap, OverheadSource};
+use oislam::overhead::registration::{AlignmentConfig, DirectRegistration, OverheadRegistration};
+use oislam::overhead::{MapConfig, OverheadConfig, OverheadMap, OverheadSource, RegistrationKind};
 use oislam::sim::export::write_simulation;
 use oislam::sim::overhead::{CameraModel, render_overhead};
 use oislam::sim::{MissionConfig, World, builtin_world, resolve_trajectory};
@@ -44,10 +44,13 @@ fn mission() -> &'static Mission {
     })
 }
 
-/// A run with the direct registration (these tests are about the factor, not the network).
+/// A run with the direct registration (most tests here are about the factor, not the network).
 fn run(m: &Mission, mask: Option<Arc<OverheadMap>>) -> OfflineRun {
-    let direct = Arc::new(DirectRegistration::new(AlignmentConfig::default()));
-    let overhead = mask.map(|map| OverheadSource { map, registration: direct });
+    run_with(m, mask, Arc::new(DirectRegistration::new(AlignmentConfig::default())))
+}
+
+fn run_with(m: &Mission, mask: Option<Arc<OverheadMap>>, registration: Arc<dyn OverheadRegistration>) -> OfflineRun {
+    let overhead = mask.map(|map| OverheadSource { map, registration });
     let aiding = MapAiding { fix: m.map.initial_fix(), overhead, clock: Box::new(NoClock) };
     run_recording(&m.dir.join("mission.oisrec"), SlamConfig::default(), Some(aiding), Box::new(NoClock), |_| {})
         .unwrap()
@@ -98,6 +101,35 @@ fn the_right_map_brings_the_map_frame_error_well_below_the_baseline() {
     assert!(a.position_mae_m <= 0.85 * m.baseline.position_mae_m, "{a:?} vs {:?}", m.baseline);
     // The same recording and map give the same bytes, whatever the aiding thread's timing.
     let again = run(m, Some(m.mask.clone()));
+    assert_eq!(again.keyframe_trajectory().to_tum(0.0), r.keyframe_trajectory().to_tum(0.0));
+}
+
+#[test]
+fn the_shipped_network_brings_the_map_frame_error_well_below_the_baseline() {
+    let config = OverheadConfig { registration: RegistrationKind::Network, ..OverheadConfig::default() };
+    let registration = match config.registration() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("SKIPPED: {e}");
+            return;
+        }
+    };
+    let m = mission();
+    let r = run_with(m, Some(m.mask.clone()), registration.clone());
+    let a = absolute(&r);
+    let g = &r.slam.global.stats;
+    eprintln!(
+        "network: map-frame MAE {:.3} m, baseline {:.3} m; OI accepted {} of {} received; registrations {:?}",
+        a.position_mae_m,
+        m.baseline.position_mae_m,
+        g.accepted,
+        g.received,
+        r.overhead.as_ref().map(|o| &o.rejected)
+    );
+    assert!(g.accepted >= 5, "{g:?}");
+    assert!(a.position_mae_m <= 0.85 * m.baseline.position_mae_m, "{a:?} vs {:?}", m.baseline);
+    // Inference included, the same recording and map give the same bytes.
+    let again = run_with(m, Some(m.mask.clone()), registration);
     assert_eq!(again.keyframe_trajectory().to_tum(0.0), r.keyframe_trajectory().to_tum(0.0));
 }
 

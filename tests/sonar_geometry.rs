@@ -16,6 +16,7 @@ fn world(objects: Vec<WorldObject>) -> World {
         format: "oislam-world".into(),
         version: 1,
         name: "test".into(),
+        based_on: None,
         description: String::new(),
         georef: Georeference { latitude_deg: 40.0, longitude_deg: -74.0, x_axis_heading_deg: 0.0 },
         extent: Extent { min: Point2::new(-40.0, -40.0), max: Point2::new(40.0, 40.0) },

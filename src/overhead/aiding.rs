@@ -20,9 +20,9 @@ use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 #[serde(rename_all = "lowercase")]
 pub enum RegistrationKind {
     /// The paper's: the network's synthetic overhead image to the candidate.
+    #[default]
     Network,
     /// The sonar's CFAR points straight to the candidate (no network).
-    #[default]
     Direct,
 }
 

@@ -9,6 +9,7 @@ use super::candidate::{CANDIDATE_COLUMNS, CANDIDATE_ROWS, CandidateImage, outlin
 use super::registration::{
     AlignmentConfig, OutlineAlignment, OverheadRegistration, Registration, Rejection, StageSeconds,
 };
+use crate::geometry::{Mat3, Tangent};
 use crate::slam::projection::voxel_downsample;
 use ort::session::Session;
 use ort::value::Tensor;
@@ -46,15 +47,29 @@ pub enum NetworkError {
 pub struct NetworkConfig {
     /// The ONNX model; the shipped `models/oislam-unet.onnx` when not given.
     pub model: Option<PathBuf>,
-    /// Cells of the synthetic image at or above this structure probability are structure.
+    /// Cells of the synthetic image at or above this structure probability are structure
+    /// (0.7: on the val-marina fly-throughs, 0.5 gave more factors that were further off).
     pub structure_probability: f32,
     /// Threads of one inference (the SLAM and the runtime keep the rest).
     pub threads: usize,
+    /// CFAR points a keyframe needs: a network shown (nearly) no sonar returns can only echo
+    /// the candidate back, which would confirm any estimate.
+    pub min_sonar_points: usize,
+    /// Added to the alignment's covariance (sigmas: m, m, rad): the synthetic image is the
+    /// network's guess, and the outline ICP's information does not know how good it is. What
+    /// the shipped network's accepted factors err by on the val-marina fly-throughs.
+    pub sigma_floor: [f64; 3],
 }
 
 impl Default for NetworkConfig {
     fn default() -> Self {
-        Self { model: None, structure_probability: 0.5, threads: 2 }
+        Self {
+            model: None,
+            structure_probability: 0.7,
+            threads: 2,
+            min_sonar_points: 10,
+            sigma_floor: [0.3, 0.3, 0.012],
+        }
     }
 }
 
@@ -219,6 +234,8 @@ pub struct NetworkRegistration {
     network: SyntheticImageNetwork,
     alignment: OutlineAlignment,
     structure_probability: f32,
+    min_sonar_points: usize,
+    sigma_floor: [f64; 3],
 }
 
 impl NetworkRegistration {
@@ -228,6 +245,8 @@ impl NetworkRegistration {
             network: SyntheticImageNetwork::load(&model, config.threads)?,
             alignment: OutlineAlignment::new(alignment),
             structure_probability: config.structure_probability,
+            min_sonar_points: config.min_sonar_points,
+            sigma_floor: config.sigma_floor,
         })
     }
 
@@ -247,6 +266,9 @@ impl OverheadRegistration for NetworkRegistration {
         now: &dyn Fn() -> f64,
     ) -> (Result<Registration, Rejection>, StageSeconds) {
         let mut seconds = Vec::new();
+        if candidate.points.len() < self.min_sonar_points {
+            return (Err("too few sonar points"), seconds);
+        }
         let t0 = now();
         let probability = match self.network.synthesize(candidate) {
             Ok(p) => p,
@@ -260,7 +282,13 @@ impl OverheadRegistration for NetworkRegistration {
             self.alignment.config().voxel_size_m,
         );
         seconds.push(("synthetic outline", now() - t1));
-        let r = self.alignment.align(&source, candidate, now, &mut seconds);
+        let r = self.alignment.align(&source, candidate, now, &mut seconds).and_then(|mut r| {
+            let f = self.sigma_floor;
+            let floor = Mat3::from_diagonal(&Tangent::new(f[0] * f[0], f[1] * f[1], f[2] * f[2]));
+            let covariance = (r.information + Mat3::identity() * 1e-9).try_inverse().ok_or("degenerate information")?;
+            r.information = (covariance + floor).try_inverse().ok_or("degenerate information")?;
+            Ok(r)
+        });
         (r, seconds)
     }
 }

@@ -43,8 +43,7 @@ pub trait OverheadRegistration: Send + Sync {
 pub struct AlignmentConfig {
     /// Voxel of the outline points, metres.
     pub voxel_size_m: f64,
-    /// Sonar points a keyframe needs (for either registration: a network shown no sonar
-    /// returns can only echo the candidate back).
+    /// Points the aligned source needs (the sonar's, or the synthetic image's outline).
     pub min_source_points: usize,
     pub min_target_points: usize,
     /// Search window of the initial guess around the carving pose. Wider windows were tried
@@ -119,8 +118,8 @@ impl OutlineAlignment {
         let target: Vec<Point2> = voxel_downsample(&candidate.outline_points(), c.voxel_size_m);
         let t1 = now();
         seconds.push(("outline", t1 - t0));
-        if candidate.points.len() < c.min_source_points || source.len() < c.min_source_points {
-            return Err("too few sonar points");
+        if source.len() < c.min_source_points {
+            return Err("too few synthetic outline points");
         }
         if target.len() < c.min_target_points {
             return Err("too little structure in the footprint");
@@ -182,6 +181,9 @@ impl OverheadRegistration for DirectRegistration {
         now: &dyn Fn() -> f64,
     ) -> (Result<Registration, Rejection>, StageSeconds) {
         let mut seconds = Vec::new();
+        if candidate.points.len() < self.alignment.config.min_source_points {
+            return (Err("too few sonar points"), seconds);
+        }
         let r = self.alignment.align(&candidate.points, candidate, now, &mut seconds);
         (r, seconds)
     }

@@ -160,6 +160,7 @@ impl Builder {
             version: WORLD_VERSION,
             name: name.into(),
             description,
+            based_on: None,
             georef,
             extent,
             seafloor: Seafloor::Flat { depth_m: depth },
@@ -275,6 +276,116 @@ pub fn loop_harbour(name: &str, seed: u64, georef: Georeference) -> World {
     let ext = Extent { min: Point2::new(-m, -m), max: Point2::new(width + m, basin + m) };
     let desc = format!("Generated loop harbour (seed {seed}): a {width} x {basin} m basin around a central mole");
     b.finish(name, desc, georef, ext, 7.0)
+}
+
+/// `base` on a later day than its overhead image: every boat moved in its slip or gone, new
+/// boats in other slips, and the floating finger docks rebuilt as decks on pilings (the camera
+/// sees the deck, the sonar only the pilings). The harder case of the registration ablation;
+/// trajectories planned for `base` fly here too.
+pub fn changed_since_image(base: &World, name: &str, seed: u64) -> World {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let structures: Vec<Shape> = base
+        .objects
+        .iter()
+        .filter(|o| o.class == ObjectClass::Structure)
+        .flat_map(|o| o.above_water.iter().chain(&o.underwater).cloned())
+        .collect();
+    let centre = |o: &WorldObject| {
+        let (lo, hi) = o.above_water[0].bounds();
+        (lo + hi).scale(0.5)
+    };
+    // New boats moor in the slips, never out in the fairway beyond the finger docks.
+    let slips_end = base
+        .objects
+        .iter()
+        .filter(|o| o.kind == "finger-dock")
+        .map(|o| o.above_water[0].bounds().1.y)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let mut objects = Vec::new();
+    let mut hulls: Vec<Point2> = Vec::new();
+    let mut moved = Vec::new();
+    for o in &base.objects {
+        match o.class {
+            ObjectClass::Structure if o.kind == "finger-dock" => {
+                let (lo, hi) = o.above_water[0].bounds();
+                let along_x = hi.x - lo.x > hi.y - lo.y;
+                let (len, mid) =
+                    if along_x { (hi.x - lo.x, (lo.y + hi.y) / 2.0) } else { (hi.y - lo.y, (lo.x + hi.x) / 2.0) };
+                let mut piles = Vec::new();
+                let n = (len / 2.5).ceil() as usize;
+                for k in 0..=n {
+                    let t = k as f64 * len / n as f64;
+                    for side in [-0.35, 0.35] {
+                        piles.push(if along_x {
+                            circle(lo.x + t, mid + side, 0.15)
+                        } else {
+                            circle(mid + side, lo.y + t, 0.15)
+                        });
+                    }
+                }
+                objects.push(WorldObject { underwater: piles, draft_m: None, kind: "finger-pier".into(), ..o.clone() });
+            }
+            ObjectClass::Vessel => {
+                // The boat of the image day, gone from the mission.
+                objects.push(WorldObject { in_mission: Some(false), ..o.clone() });
+                let c = centre(o);
+                let heading = |s: &Shape| match s {
+                    Shape::Polygon(p) => {
+                        let d = p.vertices[2] - c;
+                        d.y.atan2(d.x)
+                    }
+                    Shape::Circle(_) => 0.0,
+                };
+                let h = heading(&o.underwater[0]);
+                if rng.random::<f64>() < 0.7 {
+                    let shift = Point2::new(1.0, 0.0).rotate(h).scale(rng.random_range(-2.5..2.5));
+                    moved.push((o.clone(), shift, rng.random_range(-8f64..8.0).to_radians(), "moved"));
+                }
+                if rng.random::<f64>() < 0.5 {
+                    let slip = rng.random_range(8.5..10.0) * if rng.random::<bool>() { 1.0 } else { -1.0 };
+                    moved.push((o.clone(), Point2::new(0.0, slip), 0.0, "new"));
+                }
+                hulls.push(c);
+            }
+            _ => objects.push(o.clone()),
+        }
+    }
+    for (o, shift, turn, why) in moved {
+        let c = centre(&o);
+        let place = |s: &Shape| match s {
+            Shape::Polygon(p) => {
+                Shape::Polygon(Polygon::new(p.vertices.iter().map(|v| c + shift + (*v - c).rotate(turn)).collect()))
+            }
+            Shape::Circle(k) => circle(k.center.x + shift.x, k.center.y + shift.y, k.radius),
+        };
+        let (above, under): (Vec<Shape>, Vec<Shape>) =
+            (o.above_water.iter().map(place).collect(), o.underwater.iter().map(place).collect());
+        let corners: Vec<Point2> = above.iter().flat_map(|s| s.to_polygon(8).vertices).collect();
+        let clear = corners.iter().all(|p| structures.iter().all(|s| s.distance(*p) > 0.3) && base.extent.contains(*p));
+        let new_centre = c + shift;
+        let apart = why == "moved" || (new_centre.y < slips_end && hulls.iter().all(|h| h.distance(new_centre) > 4.0));
+        if clear && apart {
+            hulls.push(new_centre);
+            objects.push(WorldObject {
+                id: format!("{}-{why}", o.id),
+                in_overhead_image: Some(false),
+                in_mission: Some(true),
+                above_water: above,
+                underwater: under,
+                ..o
+            });
+        }
+    }
+    World {
+        name: name.into(),
+        description: format!(
+            "{} on a later day (seed {seed}): boats moved, gone and new, finger docks on pilings",
+            base.name
+        ),
+        based_on: Some(base.name.clone()),
+        objects,
+        ..base.clone()
+    }
 }
 
 /// A harbour of the given kind with default proportions (for training-data generation).

@@ -133,6 +133,7 @@ pub fn resolve_trajectory(arg: &str, world: &World, seed: u64) -> Result<Traject
     };
     if let Some(planned) = &t.world
         && *planned != world.name
+        && world.based_on.as_ref() != Some(planned)
     {
         return Err(TrajectoryError::WrongWorld { name: t.name, planned: planned.clone(), got: world.name.clone() });
     }

@@ -168,6 +168,9 @@ pub struct World {
     pub name: String,
     #[serde(default)]
     pub description: String,
+    /// The world this one is a later day of (same layout): trajectories planned for it fly here.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub based_on: Option<String>,
     pub georef: Georeference,
     pub extent: Extent,
     pub seafloor: Seafloor,
