@@ -32,8 +32,8 @@ pub enum NetworkError {
         searched.join(", ")
     )]
     RuntimeMissing { searched: Vec<String> },
-    #[error("{path}: cannot load ONNX Runtime: {message}")]
-    Runtime { path: PathBuf, message: String },
+    #[error("ONNX Runtime: {0}")]
+    Runtime(String),
     #[error("the network model {SHIPPED_MODEL} was not found in {}; train it with models/train/train.py or name it in `[overhead.network] model`", searched.join(", "))]
     ModelMissing { searched: Vec<String> },
     #[error("{path}: {message}")]
@@ -141,26 +141,19 @@ pub fn find_model(config: &NetworkConfig) -> Result<PathBuf, NetworkError> {
 
 /// The ONNX Runtime environment: one per process (the library is loaded once), made on first use.
 fn environment() -> Result<&'static ort::environment::Environment, NetworkError> {
-    static ENVIRONMENT: OnceLock<Result<ort::environment::Environment, (PathBuf, String)>> = OnceLock::new();
+    static ENVIRONMENT: OnceLock<Result<ort::environment::Environment, String>> = OnceLock::new();
     let made = ENVIRONMENT.get_or_init(|| {
-        let path = find_onnxruntime().map_err(|e| (PathBuf::new(), e.to_string()))?;
-        let builder = ort::init_from(&path).map_err(|e| (path.clone(), e.to_string()))?;
-        builder.with_name("oislam").build().map_err(|e| (path.clone(), e.to_string()))
+        let path = find_onnxruntime().map_err(|e| e.to_string())?;
+        let at = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
+        ort::init_from(&path).map_err(|e| at(&e))?.with_name("oislam").build().map_err(|e| at(&e))
     });
-    match made {
-        Ok(env) => Ok(env),
-        Err((path, message)) if path.as_os_str().is_empty() => {
-            Err(NetworkError::Runtime { path: "ONNX Runtime".into(), message: message.clone() })
-        }
-        Err((path, message)) => Err(NetworkError::Runtime { path: path.clone(), message: message.clone() }),
-    }
+    made.as_ref().map_err(|message| NetworkError::Runtime(message.clone()))
 }
 
 /// The U-Net in an ONNX Runtime session: `(N, 2, 128, 256)` inputs (candidate structure, CFAR
 /// image, as 0/1) to the `(N, 2, 128, 256)` two-class softmax.
 pub struct SyntheticImageNetwork {
     session: Mutex<Session>,
-    path: PathBuf,
 }
 
 impl SyntheticImageNetwork {
@@ -192,11 +185,7 @@ impl SyntheticImageNetwork {
                 ),
             });
         }
-        Ok(Self { session: Mutex::new(session), path: model.into() })
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
+        Ok(Self { session: Mutex::new(session) })
     }
 
     /// Runs `batch` samples laid out as the model's input (N, 2, rows, columns); returns the
@@ -248,10 +237,6 @@ impl NetworkRegistration {
             min_sonar_points: config.min_sonar_points,
             sigma_floor: config.sigma_floor,
         })
-    }
-
-    pub fn network(&self) -> &SyntheticImageNetwork {
-        &self.network
     }
 }
 
