@@ -161,6 +161,7 @@ fn a_raw_mavlink_capture_imports_every_frame_timed_from_the_autopilots_boot_cloc
     let Some(path) = common::shared_data("tlog/bluerov2-surface-ardusub-4.1.1.tlog") else { return };
     let mut tlog = TlogReader::default();
     tlog.push(&std::fs::read(&path).unwrap());
+    tlog.end();
     let mut frames = Vec::new();
     while let Some((_, f)) = tlog.next_entry() {
         frames.push(f);
@@ -223,4 +224,72 @@ fn a_raw_mavlink_capture_imports_every_frame_timed_from_the_autopilots_boot_cloc
     // The log is 263 s long; its boot clock spans the same.
     let span = (back.last().unwrap().0 - back[0].0) as f64 * 1e-9;
     assert!((200.0..300.0).contains(&span), "{span}");
+}
+
+mod damaged_tlogs {
+    use super::*;
+    use oislam::record::import::TlogSource;
+    use proptest::prelude::*;
+
+    /// A tlog's bytes, each entry's byte span, its frames.
+    type Tlog = (Vec<u8>, Vec<(usize, usize)>, Vec<Vec<u8>>);
+
+    /// The tlog of a short simulated mission.
+    fn tlog() -> &'static Tlog {
+        static T: std::sync::OnceLock<Tlog> = std::sync::OnceLock::new();
+        T.get_or_init(|| {
+            let world = builtin_world("val-marina").unwrap();
+            let trajectory =
+                Trajectory::through("tlog", 2.0, 1.0, vec![Point2::new(47.0, 46.0), Point2::new(47.0, 44.0)]);
+            let (mut bytes, mut spans, mut frames) = (Vec::new(), Vec::new(), Vec::new());
+            run_mission(
+                &world,
+                &trajectory,
+                &MissionConfig { sonar_beams: 256, ..MissionConfig::default() },
+                |a| {
+                    if a.stream == Stream::Mavlink && frames.len() < 400 {
+                        let start = bytes.len();
+                        bytes.extend((SIM_EPOCH_UNIX_NS / 1000 + a.t_ns / 1000).to_be_bytes());
+                        bytes.extend(&a.bytes);
+                        spans.push((start, bytes.len()));
+                        frames.push(a.bytes);
+                    }
+                },
+                |_| {},
+            );
+            (bytes, spans, frames)
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        /// Flipped bytes anywhere (a length, a time, a payload) cost the frames they touch,
+        /// never the ones behind them: every untouched frame still decodes, in order.
+        #[test]
+        fn flipped_bytes_in_a_tlog_lose_only_the_frames_they_touch(
+            flips in proptest::collection::vec((any::<prop::sample::Index>(), 1u8..=255), 1..6),
+        ) {
+            let (bytes, spans, frames) = tlog();
+            let mut damaged = bytes.clone();
+            let mut touched = std::collections::BTreeSet::new();
+            for (at, mask) in &flips {
+                let pos = at.index(damaged.len());
+                damaged[pos] ^= mask;
+                touched.insert(spans.iter().position(|(s, e)| (*s..*e).contains(&pos)).unwrap());
+            }
+            let mut framer = MavlinkFramer::new();
+            let mut decoded = Vec::new();
+            for r in TlogSource::new(&damaged[..]) {
+                framer.push(&r.unwrap().bytes);
+                while let Some((b, _, _)) = framer.next_frame() {
+                    decoded.push(b);
+                }
+            }
+            let mut it = decoded.iter();
+            for (i, f) in frames.iter().enumerate().filter(|(i, _)| !touched.contains(i)) {
+                prop_assert!(it.any(|d| d == f), "frame {i} lost; touched {touched:?}");
+            }
+        }
+    }
 }

@@ -20,43 +20,74 @@ pub struct TlogReader {
     buf: Vec<u8>,
     /// Bytes dropped while resynchronising.
     pub skipped_bytes: u64,
+    ended: bool,
 }
+
+/// How far past a frame the next entry is looked for before the frame is taken as it claims.
+const TLOG_LOOKAHEAD: usize = 1 << 16;
 
 impl TlogReader {
     pub fn push(&mut self, bytes: &[u8]) {
         self.buf.extend_from_slice(bytes);
     }
 
+    /// No more bytes will come: the last entry needs nothing after it.
+    pub fn end(&mut self) {
+        self.ended = true;
+    }
+
+    /// Whether an entry plausibly starts at `i` (a time after 2000-01-01 and a frame start),
+    /// or None when the bytes are not in yet.
+    fn entry_at(&self, i: usize) -> Option<bool> {
+        let head = self.buf.get(i..i + 9)?;
+        let t = u64::from_be_bytes(head[..8].try_into().expect("8 bytes"));
+        Some((946_684_800_000_000..4_102_444_800_000_000).contains(&t) && (head[8] == STX_V2 || head[8] == STX_V1))
+    }
+
     /// The next entry, or `None` when more bytes are needed. A position that does not hold a
-    /// plausible entry (a frame start 8 bytes on and a time after 2000-01-01) is skipped a
-    /// byte at a time.
+    /// plausible entry is skipped a byte at a time. An entry ends where its frame says unless
+    /// no entry starts there and one starts earlier: a damaged length then costs its own frame
+    /// (which the MAVLink decoder rejects), not the entries behind it.
     pub fn next_entry(&mut self) -> Option<(u64, Vec<u8>)> {
         loop {
-            if self.buf.len() < 10 {
+            if self.buf.len() < 11 {
                 return None;
+            }
+            if self.entry_at(0) != Some(true) {
+                self.buf.drain(..1);
+                self.skipped_bytes += 1;
+                continue;
             }
             let t = u64::from_be_bytes(self.buf[..8].try_into().expect("8 bytes"));
-            let stx = self.buf[8];
-            let plausible_time = (946_684_800_000_000..4_102_444_800_000_000).contains(&t);
-            let len = match stx {
-                STX_V2 if plausible_time => {
-                    if self.buf.len() < 11 {
-                        return None;
+            let len = if self.buf[8] == STX_V2 {
+                12 + self.buf[9] as usize + if self.buf[10] & 1 != 0 { 13 } else { 0 }
+            } else {
+                8 + self.buf[9] as usize
+            };
+            let claimed = 8 + len;
+            let end = match self.entry_at(claimed) {
+                Some(true) => claimed,
+                // The frame, or the header after it, is not all in yet.
+                None if !self.ended => return None,
+                after => {
+                    let limit = (claimed + TLOG_LOOKAHEAD).min(self.buf.len().saturating_sub(8));
+                    match (9..limit).find(|&i| self.entry_at(i) == Some(true)) {
+                        Some(i) if i < claimed => i,
+                        Some(_) => claimed,
+                        // At the end: the last entry, or a cut-off tail.
+                        None if after.is_none() => {
+                            if self.buf.len() < claimed {
+                                return None;
+                            }
+                            claimed
+                        }
+                        None if !self.ended && self.buf.len() < claimed + TLOG_LOOKAHEAD => return None,
+                        None => claimed,
                     }
-                    12 + self.buf[9] as usize + if self.buf[10] & 1 != 0 { 13 } else { 0 }
-                }
-                STX_V1 if plausible_time => 8 + self.buf[9] as usize,
-                _ => {
-                    self.buf.drain(..1);
-                    self.skipped_bytes += 1;
-                    continue;
                 }
             };
-            if self.buf.len() < 8 + len {
-                return None;
-            }
-            let frame = self.buf[8..8 + len].to_vec();
-            self.buf.drain(..8 + len);
+            let frame = self.buf[8..end].to_vec();
+            self.buf.drain(..end);
             return Some((t, frame));
         }
     }
@@ -165,7 +196,12 @@ impl<R: Read> Iterator for TlogSource<R> {
             }
             let mut chunk = vec![0u8; CHUNK];
             match self.input.read(&mut chunk) {
-                Ok(0) => self.done = true,
+                Ok(0) => {
+                    self.done = true;
+                    self.tlog.end();
+                    // What waited for bytes after it is now the last entry.
+                    continue;
+                }
                 Ok(n) => {
                     self.offset += n as u64;
                     self.tlog.push(&chunk[..n]);
