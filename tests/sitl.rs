@@ -71,7 +71,12 @@ fn closed_loop(sitl: &std::path::Path, name: &str, extra: &str, drive: bool, sec
         .unwrap()
         .replace("tcpout:127.0.0.1:5760", &format!("tcpout:127.0.0.1:{serial0}"))
         .replace("data_port = 52100", &format!("data_port = {data}"))
-        .replace("status_port = 52102", &format!("status_port = {status}"));
+        .replace("status_port = 52102", &format!("status_port = {status}"))
+        // The direct registration: SITL's compass (EKF3's yaw source here) sits 7-18 deg off
+        // SIM_STATE's heading, and the network's more numerous factors turn oislam's track to
+        // the true heading harder, away from EKF3's; with them the vehicle ended 8 and 10 m off
+        // the route in two runs of two (issue 14's heading question), with these it stays on.
+        + "\n[slam.overhead]\nregistration = \"direct\"\n";
     std::fs::write(dir.join("companion.toml"), config).unwrap();
     std::fs::write(dir.join("extra.params"), extra).unwrap();
     let defaults = format!(
