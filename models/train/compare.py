@@ -16,7 +16,7 @@ import time
 import numpy as np
 import onnxruntime as ort
 
-from train import load, roc
+from train import load, plot_roc, roc
 
 
 def session(path, threads=2):
@@ -100,25 +100,10 @@ def main():
             rows.append(row)
             print(f"{row['model']:<48} {precision:<5} {row['ms']:6.2f} ms  AUC {row['auc']:.4f}  {row['bytes'] / 1e3:.0f} kB", flush=True)
     if a.roc:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
         inside = fan.astype(bool)
         fpr, tpr, area = roc(inputs[:, 0][:, inside].ravel().astype(np.float64), labels[:, inside].ravel())
         curves.append(("candidate image as it is", fpr, tpr, area))
-        fig, ax = plt.subplots(figsize=(5, 5))
-        for name, fpr, tpr, area in curves:
-            step = max(1, fpr.size // 4000)
-            ax.plot(fpr[::step], tpr[::step], label=f"{name} (AUC {area:.3f})")
-        ax.plot([0, 1], [0, 1], ":", color="grey")
-        ax.set_xlabel("false positive rate")
-        ax.set_ylabel("true positive rate")
-        ax.set_title(f"synthetic overhead image, {os.path.basename(os.path.normpath(a.val))}, inside the fan")
-        ax.legend(loc="lower right", fontsize=8)
-        fig.tight_layout()
-        fig.savefig(a.roc, dpi=100)
+        plot_roc(curves, f"synthetic overhead image, {os.path.basename(os.path.normpath(a.val))}, inside the fan", a.roc)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=2)

@@ -126,6 +126,26 @@ def roc(scores, labels):
     return fpr, tpr, float(np.trapezoid(tpr, fpr))
 
 
+def plot_roc(curves, title, path):
+    """A PNG of ROC curves: (name, fpr, tpr, auc) each."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 5))
+    for name, fpr, tpr, auc in curves:
+        step = max(1, fpr.size // 4000)
+        ax.plot(fpr[::step], tpr[::step], label=f"{name} (AUC {auc:.3f})")
+    ax.plot([0, 1], [0, 1], ":", color="grey")
+    ax.set_xlabel("false positive rate")
+    ax.set_ylabel("true positive rate")
+    ax.set_title(title, fontsize=10)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
 def evaluate(model, val_inputs, val_labels, fan):
     """ROC inside the fan (where the sonar speaks) over the validation world."""
     p = structure_probability(model, val_inputs)
@@ -264,22 +284,7 @@ def main():
     if args.quick:
         write_reference(onnx_path, val_inputs[:4], args.out)
     try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(4.5, 4.5))
-        for name, (fpr, tpr, auc) in curves.items():
-            step = max(1, fpr.size // 2000)
-            ax.plot(fpr[::step], tpr[::step], label=f"{name} (AUC {auc:.3f})")
-        ax.plot([0, 1], [0, 1], ":", color="grey")
-        ax.set_xlabel("false positive rate")
-        ax.set_ylabel("true positive rate")
-        ax.set_title(f"synthetic overhead image, {metrics['val']}")
-        ax.legend(loc="lower right")
-        fig.tight_layout()
-        fig.savefig(os.path.join(args.out, f"{args.name}-roc.png"), dpi=100)
+        plot_roc([(name, *c) for name, c in curves.items()], f"synthetic overhead image, {metrics['val']}", os.path.join(args.out, f"{args.name}-roc.png"))
     except ImportError:
         log("matplotlib not installed: no ROC picture")
     with open(os.path.join(args.out, f"{args.name}-metrics.json"), "w") as f:
