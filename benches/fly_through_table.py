@@ -76,14 +76,15 @@ def outlines_map(d):
     return path
 
 
-def wrong_accepted(d, method_dir):
-    """Accepted overhead-image factors more than 1 m or 2 deg from the truth at their keyframe."""
+def factor_errors(d, method_dir):
+    """Position (m) and heading (deg) errors of the accepted overhead-image factors against the truth
+    at their keyframes."""
     csv = os.path.join(method_dir, "overhead_factors.csv")
     if not os.path.exists(csv):
-        return 0
+        return []
     truth = read_tum(os.path.join(d, "ground_truth.tum"))
     times = [r[0] for r in truth]
-    wrong = 0
+    errors = []
     for line in open(csv).read().splitlines()[1:]:
         f = line.split(",")
         if f[2] != "registered" or f[-1] != "true":
@@ -91,8 +92,8 @@ def wrong_accepted(d, method_dir):
         t, n, e, yaw = (float(f[i]) for i in (1, 3, 4, 5))
         g = truth[min(bisect.bisect_left(times, t), len(truth) - 1)]
         dyaw = math.degrees(math.atan2(math.sin(yaw - g[3]), math.cos(yaw - g[3])))
-        wrong += math.hypot(n - g[1], e - g[2]) > 1.0 or abs(dyaw) > 2.0
-    return wrong
+        errors.append((math.hypot(n - g[1], e - g[2]), abs(dyaw)))
+    return errors
 
 
 def one(work, world, trajectory, seed, config, methods, outlines=False, reuse=False):
@@ -108,7 +109,10 @@ def one(work, world, trajectory, seed, config, methods, outlines=False, reuse=Fa
         if not (reuse and os.path.exists(os.path.join(o, "report.json"))):
             run([OISLAM, "slam", os.path.join(d, "mission.oisrec"), "--map", m, *flags, *extra, "--out", o])
         out[method] = json.load(open(os.path.join(o, "report.json")))
-        out[method]["wrong_accepted"] = wrong_accepted(d, o)
+        errors = factor_errors(d, o)
+        out[method]["factor_errors"] = errors
+        # "Wrong": more than 1 m or 2 deg from the truth.
+        out[method]["wrong_accepted"] = sum(p > 1.0 or y > 2.0 for p, y in errors)
     out["floor"] = fix_floor(d, methods[0])
     return trajectory, seed, out
 
@@ -157,6 +161,18 @@ def main():
     for m in methods:
         print(f"| {m} | " + " | ".join(f"{v / n:.3f}" if c not in ("OI accepted", "OI wrong") else f"{v / n:.3g}" for c, v in zip(cols, sums[m])) + " |")
     print(f"fix floor (mean): {sum(out['floor'] for _, _, out in rows) / n:.3f} m")
+    print()
+    print("accepted OI factors against the truth (all runs):")
+    for m in methods:
+        errors = [e for _, _, out in rows for e in out[m]["factor_errors"]]
+        if not errors:
+            continue
+        q = lambda v, p: sorted(v)[int(p * (len(v) - 1))]
+        pos, yaw = [e[0] for e in errors], [e[1] for e in errors]
+        print(
+            f"  {m}: {len(errors)} factors; position median {q(pos, 0.5):.2f} m, p90 {q(pos, 0.9):.2f} m, max {max(pos):.2f} m; "
+            f"heading median {q(yaw, 0.5):.2f} deg, p90 {q(yaw, 0.9):.2f} deg, max {max(yaw):.2f} deg"
+        )
 
 
 if __name__ == "__main__":
