@@ -98,7 +98,8 @@ impl TlogReader {
 pub struct ImportSummary {
     pub records: u64,
     pub skipped_bytes: u64,
-    /// Records without a time of their own, timed between their neighbours (raw captures).
+    /// Records without a time of their own (raw captures): timed between their neighbours, or
+    /// given the nearest timed frame's time before the first / after the last one.
     pub interpolated: u64,
 }
 

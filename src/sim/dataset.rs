@@ -88,8 +88,10 @@ pub struct SampleMaker<'a> {
     synthesizer: SonarSynthesizer,
     cfar: Cfar,
     projector: Projector,
-    mission: MissionConfig,
-    slam: SlamConfig,
+    mounting: super::sonar::SonarMounting,
+    sonar_rate_hz: f64,
+    /// Pings a keyframe gathers (the driver's `aggregate_pings`).
+    pings_per_keyframe: usize,
     config: DatasetConfig,
 }
 
@@ -111,8 +113,9 @@ impl<'a> SampleMaker<'a> {
             synthesizer: SonarSynthesizer::new(mission.sonar, fire, sound_speed),
             cfar: Cfar::new(slam.cfar),
             projector: Projector::new(slam.projection),
-            mission: mission.clone(),
-            slam: slam.clone(),
+            mounting: mission.mounting,
+            sonar_rate_hz: mission.sonar_rate_hz,
+            pings_per_keyframe: slam.keyframe.aggregate_pings.max(1),
             config,
         }
     }
@@ -125,6 +128,8 @@ impl<'a> SampleMaker<'a> {
         let c = &self.config;
         let e = self.world.extent;
         let tries = 20_000;
+        let heading = Pose2::new(0.0, 0.0, self.world.georef.x_axis_heading_deg.to_radians());
+        let fan = self.synthesizer.fan();
         for _ in 0..tries {
             let local = Point2::new(rng.random_range(e.min.x..e.max.x), rng.random_range(e.min.y..e.max.y));
             if self.world.clearance(local) < c.min_clearance_m {
@@ -132,10 +137,8 @@ impl<'a> SampleMaker<'a> {
             }
             let yaw_local = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             let vehicle_local = Pose2::new(local.x, local.y, yaw_local);
-            let heading = self.world.georef.x_axis_heading_deg.to_radians();
-            let vehicle = Pose2::new(0.0, 0.0, heading).compose(&vehicle_local);
-            let sonar_pose = self.mission.mounting.sonar_pose(&vehicle);
-            let fan = self.synthesizer.fan();
+            let vehicle = heading.compose(&vehicle_local);
+            let sonar_pose = self.mounting.sonar_pose(&vehicle);
             let truth = carve(self.map, sonar_pose, fan, &[]);
             if truth.on_map == 0 || truth.structure_share() < c.min_structure_share {
                 continue;
@@ -159,10 +162,10 @@ impl<'a> SampleMaker<'a> {
         let c = &self.config;
         let depth = rng.random_range(c.min_depth_m..=c.max_depth_m);
         let speed = rng.random_range(c.min_speed_mps..=c.max_speed_mps);
-        let step = speed / self.mission.sonar_rate_hz;
-        let m = &self.mission.mounting;
+        let step = speed / self.sonar_rate_hz;
+        let m = &self.mounting;
         let mut gathered = Vec::new();
-        for k in (0..self.slam.keyframe.aggregate_pings.max(1)).rev() {
+        for k in (0..self.pings_per_keyframe).rev() {
             // The ping k steps back, in the keyframe's vehicle frame.
             let back = Pose2::new(-(k as f64) * step, 0.0, 0.0);
             let geometry = PingGeometry {
