@@ -75,6 +75,12 @@ enum Command {
         samples: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Largest in-plane offset of the carving pose from the true pose, metres (the paper: 5).
+        #[arg(long, default_value_t = 5.0)]
+        max_offset_m: f64,
+        /// Largest heading offset of the carving pose, degrees (the paper: 22).
+        #[arg(long, default_value_t = 22.0)]
+        max_offset_deg: f64,
         /// Metres per pixel of the rendered mask.
         #[arg(long, default_value_t = 0.1)]
         image_resolution: f64,
@@ -134,7 +140,8 @@ enum Command {
     /// A recording through the runtime's code path, time from the recording, as fast as the CPU
     /// allows: the same outputs as `oislam slam`, plus the estimates that would have gone out.
     Replay {
-        /// A recording, a MAVLink telemetry log (.tlog) or a raw Oculus TCP dump.
+        /// A recording, a MAVLink telemetry log (.tlog), a raw MAVLink capture or a raw Oculus
+        /// TCP dump.
         recording: PathBuf,
         /// The sonar side of a tlog: a raw Oculus TCP dump, spaced at --sonar-rate-hz from the
         /// tlog's start.
@@ -250,8 +257,9 @@ fn run(cli: Cli) -> Result<()> {
         Command::Sim { world, trajectory, seed, config, image_resolution, out } => {
             simulate(&world, &trajectory, seed, config.as_deref(), image_resolution, &out)
         }
-        Command::Dataset { world, samples, seed, image_resolution, out } => {
-            dataset(&world, samples, seed, image_resolution, &out)
+        Command::Dataset { world, samples, seed, max_offset_m, max_offset_deg, image_resolution, out } => {
+            let config = DatasetConfig { samples, seed, max_offset_m, max_offset_deg, ..DatasetConfig::default() };
+            dataset(&world, config, image_resolution, &out)
         }
         Command::World { command } => world_command(command),
         Command::Ping { recording, index, out, width } => render_ping(&recording, index, &out, width),
@@ -722,16 +730,19 @@ fn print_metrics(r: &SlamReport) {
     }
 }
 
-fn dataset(world: &str, samples: usize, seed: u64, image_resolution: f64, out: &Path) -> Result<()> {
+fn dataset(world: &str, config: DatasetConfig, image_resolution: f64, out: &Path) -> Result<()> {
     if !(0.02..=1.0).contains(&image_resolution) {
         bail!("--image-resolution {image_resolution} m/pixel is outside 0.02..=1");
     }
-    if samples == 0 {
+    if config.samples == 0 {
         bail!("--samples must be at least 1");
     }
+    if !(0.0..=20.0).contains(&config.max_offset_m) || !(0.0..=90.0).contains(&config.max_offset_deg) {
+        bail!("--max-offset-m must be within 0..=20 and --max-offset-deg within 0..=90");
+    }
+    let (samples, seed) = (config.samples, config.seed);
     let world = resolve_world(world)?;
     let mask = world_mask(&world, image_resolution);
-    let config = DatasetConfig { samples, seed, ..DatasetConfig::default() };
     let maker = SampleMaker::new(&world, &mask, &MissionConfig::default(), &SlamConfig::default(), config);
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     eprintln!("{samples} samples of {:?}, seed {seed}, on {threads} threads", world.name);

@@ -5,5 +5,6 @@
 pub mod ardusub;
 pub mod faults;
 pub mod oculus;
+pub mod playback;
 pub mod serve;
 pub mod sitl;

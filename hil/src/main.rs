@@ -110,6 +110,46 @@ enum Command {
         #[arg(long, default_value = "follow-report.json")]
         report: PathBuf,
     },
+    /// Play a log out through a serial port as the Pixhawk sent it: a recording, a tlog or a raw
+    /// MAVLink capture at the recorded pace, a recording's sonar bytes on an emulated Oculus at
+    /// the same time; what the companion sends back is kept as a tlog.
+    Playback {
+        /// A recording, a MAVLink telemetry log (.tlog) or a raw MAVLink capture.
+        log: PathBuf,
+        /// The serial device to play into (e.g. one end of a USB null-modem pair).
+        #[arg(long, required_unless_present = "pty", conflicts_with = "pty")]
+        serial: Option<String>,
+        /// Make a pseudo-terminal and play into it; its path is printed (and written into
+        /// --companion-config).
+        #[arg(long)]
+        pty: bool,
+        #[arg(long, default_value_t = 115_200)]
+        baud: u32,
+        /// Recorded seconds per second of wall clock.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// The emulated sonar's TCP data port (a recording's sonar bytes are served there).
+        #[arg(long, default_value = "127.0.0.1:52100")]
+        sonar_tcp: SocketAddr,
+        /// Where the recording's sonar status datagrams go.
+        #[arg(long, default_value = "127.0.0.1:52102")]
+        sonar_status_to: SocketAddr,
+        /// Start at once instead of waiting for the companion (the pseudo-terminal opened, the
+        /// sonar connected).
+        #[arg(long)]
+        no_wait: bool,
+        /// Keep listening to the companion this long after the last record, seconds.
+        #[arg(long, default_value_t = 2.0)]
+        linger_s: f64,
+        /// What the companion sent back, as a tlog.
+        #[arg(long, default_value = "companion-sent.tlog")]
+        sent: PathBuf,
+        /// Write a companion configuration for this port and these sonar endpoints here.
+        #[arg(long)]
+        companion_config: Option<PathBuf>,
+        #[arg(long, default_value = "playback-report.json")]
+        report: PathBuf,
+    },
     /// Where SITL must start for a trajectory: prints the `--home` / `-l` argument
     /// (lat,lon,alt,heading); optionally writes the companion configuration for SITL's ports.
     SitlHome {
@@ -206,6 +246,29 @@ fn run(cli: Cli) -> Result<()> {
             print_report(&r);
             Ok(())
         }
+        Command::Playback {
+            log,
+            serial,
+            pty: _,
+            baud,
+            speed,
+            sonar_tcp,
+            sonar_status_to,
+            no_wait,
+            linger_s,
+            sent,
+            companion_config,
+            report,
+        } => play(
+            &log,
+            serial,
+            baud,
+            speed,
+            (sonar_tcp, sonar_status_to),
+            !no_wait,
+            linger_s,
+            (&sent, companion_config.as_deref(), &report),
+        ),
         Command::SitlHome { mission, companion_config } => {
             let (world, trajectory) = mission.resolve()?;
             if let Some(path) = &companion_config {
@@ -295,6 +358,111 @@ const DEFAULT_PARAMS: &str = include_str!("../../firmware-params/ardusub-4.5-ext
 /// A companion configuration that talks to this run: the autopilot on its TCP port, the sonar
 /// at its data port, and the map: the world's overhead image and mask written beside the file,
 /// the dive starting where the mission does, perturbed by sigma 1 m and 1 deg (the paper's fix).
+#[allow(clippy::too_many_arguments)]
+fn play(
+    log: &Path,
+    serial: Option<String>,
+    baud: u32,
+    speed: f64,
+    sonar: (SocketAddr, SocketAddr),
+    wait: bool,
+    linger_s: f64,
+    files: (&Path, Option<&Path>, &Path),
+) -> Result<()> {
+    use oislam::companion::replay::{SourceKind, detect};
+    use oislam::record::import::{Imported, MavlinkRawSource, TlogSource};
+    use oislam::record::{RecordError, RecordReader};
+    use std::io::{BufReader, BufWriter, Write as _};
+    anyhow::ensure!(speed > 0.0 && speed <= 100.0, "--speed {speed} must be in (0, 100]");
+    anyhow::ensure!((0.0..=600.0).contains(&linger_s), "--linger-s {linger_s} must be in 0..=600");
+    let (sent_path, config_path, report_path) = files;
+    let open = || std::fs::File::open(log).map(BufReader::new).with_context(|| format!("reading {}", log.display()));
+    let kind = detect(log)?;
+    let records: Box<dyn Iterator<Item = Result<Imported, RecordError>>> = match kind {
+        SourceKind::Recording => Box::new(
+            RecordReader::open(log)?
+                .map(|r| r.map(|r| Imported { stream: r.stream, t_ns: r.t_ns, bytes: r.payload, offset: r.offset })),
+        ),
+        SourceKind::Tlog => Box::new(TlogSource::new(open()?)),
+        SourceKind::MavlinkRaw => Box::new(MavlinkRawSource::new(open()?)),
+        SourceKind::OculusDump => {
+            anyhow::bail!("{}: an Oculus dump has no autopilot side to play through a serial port", log.display())
+        }
+    };
+    let (port, device): (Box<dyn serialport::SerialPort>, String) = match serial {
+        Some(device) => {
+            let port = serialport::new(device.as_str(), baud).open().with_context(|| format!("opening {device}"))?;
+            (port, device)
+        }
+        None => {
+            let (master, slave) = serialport::TTYPort::pair().context("making a pseudo-terminal")?;
+            let device = serialport::SerialPort::name(&slave).context("the pseudo-terminal has no path")?;
+            // Our own hold on the other end would hide the companion's arrival (see playback).
+            drop(slave);
+            (Box::new(master), device)
+        }
+    };
+    let served = if kind == SourceKind::Recording {
+        let data = TcpListener::bind(sonar.0).with_context(|| format!("binding {}", sonar.0))?;
+        let status = UdpSocket::bind("0.0.0.0:0")?;
+        Some(oislam_hil::playback::SonarPlayback { data, status, status_to: sonar.1 })
+    } else {
+        None
+    };
+    let sonar_addr = served.as_ref().map(|s| s.data.local_addr()).transpose()?;
+    if let Some(path) = config_path {
+        let mut text = format!(
+            "# Written by oislam-hil playback for this run.\n[autopilot]\nconnection = \"serial:{device}:{baud}\"\n\n"
+        );
+        if let Some(a) = sonar_addr {
+            text.push_str(&format!(
+                "[sonar]\naddress = \"{}\"\ndata_port = {}\nstatus_port = {}\n\n",
+                a.ip(),
+                a.port(),
+                sonar.1.port()
+            ));
+        }
+        text.push_str("[recorder]\ndirectory = \"recordings\"\n");
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    }
+    println!(
+        "playing {} ({kind:?}) at {speed}x into {device} ({baud} baud){}",
+        log.display(),
+        sonar_addr.map_or(String::new(), |a| format!(", sonar on tcp {a}, status to udp {}", sonar.1))
+    );
+    std::io::stdout().flush()?;
+    let sent = std::fs::File::create(sent_path).with_context(|| format!("writing {}", sent_path.display()))?;
+    let options = oislam_hil::playback::PlaybackOptions { speed, wait_for_companion: wait, linger_s };
+    let waiting = || {
+        println!("waiting for the companion on {device}{}", if sonar_addr.is_some() { " and the sonar port" } else { "" });
+        let _ = std::io::stdout().flush();
+    };
+    let r = oislam_hil::playback::playback(records, port, served, Some(Box::new(BufWriter::new(sent))), options, waiting)?;
+    std::fs::write(report_path, serde_json::to_string_pretty(&r)?)
+        .with_context(|| format!("writing {}", report_path.display()))?;
+    println!(
+        "{:.1} s of log in {:.1} s (waited {:.1} s for the companion, largest lag {:.3} s): {} MAVLink records ({} bytes), {} sonar records ({} bytes), {} status datagrams, {} dropped",
+        r.recorded_s,
+        r.wall_s,
+        r.waited_s,
+        r.largest_lag_s,
+        r.mavlink_records,
+        r.mavlink_bytes,
+        r.sonar_records,
+        r.sonar_bytes,
+        r.status_datagrams,
+        r.dropped_records
+    );
+    let messages: Vec<String> = r.companion_messages.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    println!(
+        "the companion sent {} frames ({}); kept in {}",
+        r.companion_frames,
+        messages.join(", "),
+        sent_path.display()
+    );
+    Ok(())
+}
+
 fn companion_config_text(
     path: &Path,
     world: &World,

@@ -153,21 +153,79 @@ pub fn sample_of(message: &MavMessage) -> Option<TelemetrySample> {
     })
 }
 
-/// Maps the autopilot's boot clock to the companion's monotonic clock by the smallest
-/// observed (arrival - boot time): the transport latency's lower bound.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct BootClock {
-    offset: Option<f64>,
+/// The SLAM's clock: the companion's monotonic clock from the autopilot's first message on,
+/// paced by the autopilot's boot clock, which travels in the data (ATTITUDE.time_boot_ms). A
+/// log played in faster than it was recorded therefore gives the times its replay gives.
+///
+/// Messages with a boot time are timed by it. Data without a time of its own (DVL reports,
+/// pings) is timed from the recent boot times and the arrival since them, at the autopilot's
+/// pace against the companion's clock over the last seconds (1 live, 4 for a log played at 4x).
+#[derive(Debug, Clone, Default)]
+pub struct AutopilotClock {
+    /// Boot time minus this clock: set by the first message, moved at a reboot.
+    boot_offset: Option<f64>,
+    /// Recent (arrival, boot time) pairs.
+    recent: std::collections::VecDeque<(f64, f64)>,
+    /// The last time handed out: the clock never goes back.
+    last: f64,
 }
 
-impl BootClock {
-    /// Feeds one message's boot time with its arrival time (both seconds); returns the time of
-    /// validity on the monotonic clock.
-    pub fn to_monotonic(&mut self, time_boot_s: f64, arrival_s: f64) -> f64 {
-        let d = arrival_s - time_boot_s;
-        let off = self.offset.map_or(d, |o| o.min(d));
-        self.offset = Some(off);
-        time_boot_s + off
+/// A boot time more than this behind the clock is a reboot: the clock carries on.
+const REBOOT_S: f64 = 1.0;
+/// The autopilot's pace is measured over this much arrival time...
+const PACE_WINDOW_S: f64 = 10.0;
+/// ...once there is at least this much of it.
+const PACE_MIN_SPAN_S: f64 = 0.1;
+/// Messages this recent say where the autopilot's clock is.
+const ENVELOPE_S: f64 = 1.0;
+
+impl AutopilotClock {
+    /// Feeds one message's boot time with its arrival time (both seconds); returns its time
+    /// of validity.
+    pub fn observe(&mut self, time_boot_s: f64, arrival_s: f64) -> f64 {
+        let now = self.predict(arrival_s).max(self.last);
+        let offset = *self.boot_offset.get_or_insert(time_boot_s - now);
+        if time_boot_s - offset < now - REBOOT_S {
+            self.boot_offset = Some(time_boot_s - now);
+            self.recent.clear();
+        }
+        self.recent.push_back((arrival_s, time_boot_s));
+        while self.recent.front().is_some_and(|&(a, _)| a < arrival_s - PACE_WINDOW_S) {
+            self.recent.pop_front();
+        }
+        let t = (time_boot_s - self.boot_offset.unwrap_or(offset)).max(self.last);
+        self.last = t;
+        t
+    }
+
+    /// The time of something that arrived at `arrival_s` and carries no time of its own.
+    pub fn at(&mut self, arrival_s: f64) -> f64 {
+        self.last = self.last.max(self.predict(arrival_s));
+        self.last
+    }
+
+    /// The boot time at `arrival_s` by the messages of the last second, each carried forward
+    /// at the autopilot's pace: the one that came quickest says it (the lower bound of the
+    /// transport's latency, as NTP takes it), so one late message moves nothing.
+    fn predict(&self, arrival_s: f64) -> f64 {
+        let (Some(offset), Some(&(latest, _))) = (self.boot_offset, self.recent.back()) else { return arrival_s };
+        let pace = self.pace();
+        let boot = self
+            .recent
+            .iter()
+            .rev()
+            .take_while(|&&(a, _)| a >= latest - ENVELOPE_S)
+            .map(|&(a, b)| b + pace * (arrival_s - a))
+            .fold(f64::NEG_INFINITY, f64::max);
+        boot - offset
+    }
+
+    /// Autopilot seconds per companion second.
+    fn pace(&self) -> f64 {
+        match (self.recent.front(), self.recent.back()) {
+            (Some(&(a0, b0)), Some(&(a1, b1))) if a1 - a0 >= PACE_MIN_SPAN_S => ((b1 - b0) / (a1 - a0)).clamp(0.05, 50.0),
+            _ => 1.0,
+        }
     }
 }
 
@@ -205,5 +263,39 @@ mod tests {
         assert_eq!(got.len(), 2);
         assert!(matches!(got[0], TelemetrySample::Attitude(a) if (a.yaw - 1.0).abs() < 1e-6 && a.time_boot_s == 12.5));
         assert!(f.skipped_bytes > 0);
+    }
+}
+
+#[cfg(test)]
+mod clock_tests {
+    use super::AutopilotClock;
+
+    #[test]
+    fn the_clock_keeps_the_autopilot_s_pace_whatever_the_arrival_pace() {
+        // Live: boot time 100 s ahead of arrival, 2-3 ms of latency.
+        let mut live = AutopilotClock::default();
+        for i in 0..100 {
+            let boot = 100.0 + i as f64 * 0.04;
+            let t = live.observe(boot, boot - 100.0 + 0.002 + (i % 2) as f64 * 0.001);
+            assert!((t - (boot - 99.998)).abs() < 1e-9, "{i}: {t}");
+        }
+        let last_arrival = 99.0 * 0.04 + 0.003;
+        // The quickest message of the last second says where the clock is: the 3 ms one is late.
+        assert!((live.at(last_arrival + 0.01) - (last_arrival + 0.01)).abs() < 1e-4);
+        // Four times faster: the same boot times arrive a quarter as far apart, and 10 ms of
+        // arrival after a message is 40 ms of the autopilot's time.
+        let mut fast = AutopilotClock::default();
+        for i in 0..100 {
+            let boot = 100.0 + i as f64 * 0.04;
+            let t = fast.observe(boot, i as f64 * 0.01);
+            assert!((t - i as f64 * 0.04).abs() < 1e-9, "{i}: {t}");
+        }
+        assert!((fast.at(0.99 + 0.0025) - (3.96 + 0.01)).abs() < 1e-9);
+        // A reboot: the boot clock starts again and this clock carries on, never back.
+        let before = fast.at(1.0);
+        let t = fast.observe(2.0, 1.0);
+        assert!(t >= before && (t - before).abs() < 1e-9, "{before} {t}");
+        let t2 = fast.observe(2.04, 1.04);
+        assert!((t2 - (t + 0.04)).abs() < 1e-9, "{t} {t2}");
     }
 }

@@ -259,10 +259,12 @@ impl Companion {
         if !self.session.ready_for_estimates(t) {
             return None;
         }
+        // SLAM keeps the autopilot's pace, which a log played in fast outruns the wall clock by.
+        let ts = self.feeder.time_at(t);
         let slam = &self.feeder.slam;
-        let dr = slam.dead_reckoning.pose_at(t)?;
-        let bridged = slam.dead_reckoning.bridged_s_at(t);
-        let pose = slam.estimate_at(t)?;
+        let dr = slam.dead_reckoning.pose_at(ts)?;
+        let bridged = slam.dead_reckoning.bridged_s_at(ts);
+        let pose = slam.estimate_at(ts)?;
         let (base_cov, since, held) = match slam.keyframes.last() {
             Some(kf) => (
                 self.keyframe_covariance.unwrap_or_else(|| prior_covariance(&self.config)),

@@ -219,14 +219,16 @@ async fn session(
                 serialport::new(device.as_str(), *baud).timeout(Duration::from_millis(100)).open().map_err(serial)?;
             let mut reader = port.try_clone().map_err(serial)?;
             tracing::info!(link = %name, "autopilot link open");
-            // serialport is blocking: a thread reads, the task writes.
-            let (tx, mut rx) = mpsc::channel::<std::io::Result<Vec<u8>>>(64);
+            // serialport is blocking: a thread reads (and times what it read, so that the
+            // task's scheduling does not move arrivals), the task writes.
+            let (tx, mut rx) = mpsc::channel::<std::io::Result<(u64, Vec<u8>)>>(64);
+            let reader_clock = clock.clone();
             std::thread::spawn(move || {
                 let mut buf = vec![0u8; 1024];
                 loop {
                     let r = match reader.read(&mut buf) {
                         Ok(0) => continue,
-                        Ok(n) => Ok(buf[..n].to_vec()),
+                        Ok(n) => Ok((reader_clock.now_ns(), buf[..n].to_vec())),
                         Err(e) if e.kind() == std::io::ErrorKind::TimedOut => continue,
                         Err(e) => Err(e),
                     };
@@ -239,7 +241,9 @@ async fn session(
             loop {
                 tokio::select! {
                     r = rx.recv() => match r {
-                        Some(Ok(bytes)) => record(to_core, clock, &bytes).await,
+                        Some(Ok((t_ns, bytes))) => {
+                            let _ = to_core.send(Input::Record { stream: Stream::Mavlink, t_ns, bytes }).await;
+                        }
                         Some(Err(e)) => return Err(io(e)),
                         None => return Ok(()),
                     },

@@ -8,7 +8,8 @@ use super::core::Companion;
 use super::estimate::EstimateStats;
 use crate::autopilot::output::PositionEstimate;
 use crate::overhead::OverheadSource;
-use crate::record::import::{Imported, OculusDumpSource, TlogSource, merge};
+use crate::autopilot::intake::MavlinkFramer;
+use crate::record::import::{Imported, MavlinkRawSource, OculusDumpSource, TlogSource, merge};
 use crate::record::{MAGIC, RecordError, RecordReader};
 use crate::slam::driver::NoClock;
 use crate::slam::driver::StageClock;
@@ -37,16 +38,28 @@ pub enum SourceKind {
     Tlog,
     /// Oculus messages as received on TCP, back to back.
     OculusDump,
+    /// A serial link's MAVLink bytes as captured, without a container.
+    MavlinkRaw,
 }
 
-/// Tells the three apart by their first bytes.
+/// Frames a raw capture's first bytes must hold to be taken for one.
+const RAW_CAPTURE_FRAMES: u64 = 3;
+
+/// Tells the four apart by their first bytes.
 pub fn detect(path: &Path) -> Result<SourceKind, RecordError> {
     let name = path.display().to_string();
-    let mut head = [0u8; 10];
-    let n = File::open(path)
-        .and_then(|mut f| f.read(&mut head))
-        .map_err(|source| RecordError::Io { path: name.clone(), source })?;
-    let head = &head[..n];
+    let mut first = vec![0u8; 4096];
+    let mut n = 0;
+    let mut file = File::open(path).map_err(|source| RecordError::Io { path: name.clone(), source })?;
+    while n < first.len() {
+        match file.read(&mut first[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(source) => return Err(RecordError::Io { path: name, source }),
+        }
+    }
+    let head = &first[..n.min(10)];
     if head.starts_with(&MAGIC[..]) {
         return Ok(SourceKind::Recording);
     }
@@ -56,7 +69,17 @@ pub fn detect(path: &Path) -> Result<SourceKind, RecordError> {
     if head.len() >= 9 && matches!(head[8], 0xFD | 0xFE) {
         return Ok(SourceKind::Tlog);
     }
-    Err(RecordError::Unreadable { path: name, reason: "neither a recording, a tlog nor an Oculus dump".into() })
+    // A capture may begin inside a frame: whole frames behind that say what it is.
+    let mut framer = MavlinkFramer::new();
+    framer.push(&first[..n]);
+    while framer.frames < RAW_CAPTURE_FRAMES && framer.next_frame().is_some() {}
+    if framer.frames >= RAW_CAPTURE_FRAMES {
+        return Ok(SourceKind::MavlinkRaw);
+    }
+    Err(RecordError::Unreadable {
+        path: name,
+        reason: "neither a recording, a tlog, a raw MAVLink capture nor an Oculus dump".into(),
+    })
 }
 
 /// A recording, a tlog, or an Oculus dump (alone, or as the sonar side of a tlog, spaced at
@@ -99,6 +122,17 @@ pub fn replay_file(
             let start = TlogSource::new(open(path)?).next().and_then(Result::ok).map_or(0, |r| r.t_ns);
             let sonar = OculusDumpSource::new(open(dump)?, start, sonar_interval_ns);
             Ok(replay_records(merge(TlogSource::new(open(path)?), sonar), config, clock, progress))
+        }
+        (SourceKind::MavlinkRaw, None) => {
+            let mut source = MavlinkRawSource::new(open(path)?);
+            let mut replay = replay_records(source.by_ref(), config, clock, progress);
+            if source.summary.interpolated > 0 {
+                replay.run.warnings.push(format!(
+                    "{} of {} frames carry no boot time of their own and were timed between their neighbours",
+                    source.summary.interpolated, source.summary.records
+                ));
+            }
+            Ok(replay)
         }
         (SourceKind::OculusDump, None) => {
             Ok(replay_records(OculusDumpSource::new(open(path)?, 0, sonar_interval_ns), config, clock, progress))

@@ -1,13 +1,14 @@
 //! Runs SLAM over a recording: the recording is the source (MAVLink bytes, Oculus TCP bytes,
 //! ground truth when simulated), time is taken from the data, never from a clock.
 //!
-//! Times of validity on the companion's monotonic clock: AHRS samples through their boot time
-//! ([`BootClock`]); DVL reports at their arrival (the DVL extension sends no time); pings at
-//! arrival minus the two-way travel to the set range and the transfer at 100 Mbit/s.
+//! Times of validity on the companion's clock paced by the autopilot's ([`AutopilotClock`]):
+//! AHRS samples at their boot time; DVL reports by the sum of their intervals and pings by
+//! their start time, each put on that clock by their quickest recent arrival (less, for pings,
+//! the two-way travel to the set range and the transfer at 100 Mbit/s).
 
 use super::driver::{InitialFix, Slam, SlamConfig, StageClock};
 use crate::autopilot::TelemetrySample;
-use crate::autopilot::intake::{BootClock, MavlinkFramer, sample_of};
+use crate::autopilot::intake::{AutopilotClock, MavlinkFramer, sample_of};
 use crate::eval::metrics::Trajectory;
 use crate::geometry::Pose2;
 use crate::overhead::{OverheadAiding, OverheadOutcome, OverheadQuery, OverheadSource, OverheadStats, OverheadWorker};
@@ -135,13 +136,62 @@ pub struct Fed {
 /// 100 Mbit/s Ethernet between the sonar and the companion.
 const ETHERNET_S_PER_BYTE: f64 = 8.0 / 100e6;
 
+/// A device's reports by the device's own clock (a ping's start time; the sum of a DVL's
+/// report intervals), put on the SLAM's clock by the quickest of its recent reports: how late
+/// the network or the scheduler handed one over moves nothing.
+#[derive(Debug, Default)]
+struct DeviceClock {
+    /// (device time, arrival on the SLAM's clock less the known delays) of recent reports.
+    recent: std::collections::VecDeque<(f64, f64)>,
+    last: f64,
+}
+
+/// Reports this many back say where the device's clock is.
+const DEVICE_CLOCK_WINDOW: usize = 32;
+/// A device time this far past the last one is a reboot, or a clock not to trust.
+const DEVICE_CLOCK_GAP_S: f64 = 30.0;
+/// A report timed this long before its arrival: the device's clock lost time (reports lost
+/// that no interval covers), and it starts again from this one.
+const DEVICE_CLOCK_LAG_S: f64 = 0.5;
+
+impl DeviceClock {
+    fn time(&mut self, device_s: f64, arrived_s: f64) -> f64 {
+        let usable = device_s.is_finite() && device_s > 0.0;
+        if !usable || self.recent.back().is_some_and(|&(d, _)| device_s <= d || device_s > d + DEVICE_CLOCK_GAP_S) {
+            self.recent.clear();
+        }
+        let t = if usable {
+            self.recent.push_back((device_s, arrived_s));
+            if self.recent.len() > DEVICE_CLOCK_WINDOW {
+                self.recent.pop_front();
+            }
+            let t = self.recent.iter().map(|&(d, a)| a + (device_s - d)).fold(f64::INFINITY, f64::min);
+            if arrived_s - t > DEVICE_CLOCK_LAG_S {
+                self.recent.clear();
+                self.recent.push_back((device_s, arrived_s));
+                arrived_s
+            } else {
+                t
+            }
+        } else {
+            arrived_s
+        };
+        self.last = self.last.max(t);
+        self.last
+    }
+}
+
 /// Feeds what the companion received, record by record, into SLAM: the one path from bytes to
 /// the driver, shared by recordings and by in-process missions.
 pub struct Feeder {
     pub slam: Slam,
     mavlink: MavlinkFramer,
     oculus: Framer,
-    boot: BootClock,
+    clock: AutopilotClock,
+    ping_clock: DeviceClock,
+    dvl_clock: DeviceClock,
+    /// The sum of the DVL's report intervals: its own clock.
+    dvl_elapsed_s: f64,
     truth: Trajectory,
     dead_reckoning: Trajectory,
     first: Option<u64>,
@@ -164,7 +214,10 @@ impl Feeder {
             slam: Slam::new(config, clock),
             mavlink: MavlinkFramer::new(),
             oculus: Framer::new(),
-            boot: BootClock::default(),
+            clock: AutopilotClock::default(),
+            ping_clock: DeviceClock::default(),
+            dvl_clock: DeviceClock::default(),
+            dvl_elapsed_s: 0.0,
             truth: Trajectory::default(),
             dead_reckoning: Trajectory::default(),
             first: None,
@@ -241,7 +294,7 @@ impl Feeder {
                         Some(TelemetrySample::Dvl(_)) if link == LinkEvent::Repeat => self.dvl_repeats += 1,
                         Some(TelemetrySample::Dvl(_)) if link == LinkEvent::Late => self.dvl_late += 1,
                         Some(TelemetrySample::Attitude(a)) => {
-                            let t = self.boot.to_monotonic(a.time_boot_s, arrival);
+                            let t = self.clock.observe(a.time_boot_s, arrival);
                             self.slam.add_attitude(t, a.yaw, a.yaw_rate)
                         }
                         Some(TelemetrySample::Dvl(d)) => {
@@ -255,16 +308,20 @@ impl Feeder {
                                 _ => 1.0,
                             };
                             let delta = [d.position_delta[0] * n, d.position_delta[1] * n];
-                            self.slam.add_dvl(arrival, d.dt_s * n, delta);
-                            if let Some(p) = self.slam.dead_reckoning.pose_at(arrival)
-                                && self.dead_reckoning.stamps.last().is_none_or(|&t| arrival > t)
+                            self.dvl_elapsed_s += (d.dt_s * n).max(0.0);
+                            let arrived = self.clock.at(arrival);
+                            let t = self.dvl_clock.time(self.dvl_elapsed_s, arrived);
+                            self.slam.add_dvl(t, d.dt_s * n, delta);
+                            if let Some(p) = self.slam.dead_reckoning.pose_at(t)
+                                && self.dead_reckoning.stamps.last().is_none_or(|&last| t > last)
                             {
-                                self.dead_reckoning.push(arrival, p);
+                                self.dead_reckoning.push(t, p);
                             }
                         }
                         _ => {
                             if let MavMessage::VISION_SPEED_ESTIMATE(v) = &m {
-                                self.speed_estimate(arrival, [v.x as f64, v.y as f64]);
+                                let t = self.clock.at(arrival);
+                                self.speed_estimate(t, [v.x as f64, v.y as f64]);
                             }
                         }
                     }
@@ -280,7 +337,10 @@ impl Feeder {
                                 self.pings += 1;
                                 let img = PolarImage::from(&*p);
                                 let c = if p.speed_of_sound_used > 0.0 { p.speed_of_sound_used } else { 1500.0 };
-                                let t = arrival - 2.0 * img.max_range() / c - frame.len() as f64 * ETHERNET_S_PER_BYTE;
+                                let arrived = self.clock.at(arrival)
+                                    - 2.0 * img.max_range() / c
+                                    - frame.len() as f64 * ETHERNET_S_PER_BYTE;
+                                let t = self.ping_clock.time(p.ping_start_time, arrived);
                                 self.take_overhead_outcomes(t);
                                 if let Some(k) = self.slam.add_ping(t, &img) {
                                     self.query_overhead(k);
@@ -296,10 +356,11 @@ impl Feeder {
                 }
             }
             Stream::GroundTruth => {
+                let t = self.clock.at(arrival);
                 if let Some(g) = GroundTruth::decode(payload)
-                    && self.truth.stamps.last().is_none_or(|&t| arrival > t)
+                    && self.truth.stamps.last().is_none_or(|&last| t > last)
                 {
-                    self.truth.push(arrival, Pose2::new(g.north, g.east, g.yaw));
+                    self.truth.push(t, Pose2::new(g.north, g.east, g.yaw));
                 }
             }
             Stream::OculusStatus => {}
@@ -309,15 +370,20 @@ impl Feeder {
 
     /// VISION_SPEED_ESTIMATE (NED velocity, the DVL extension's other mode), held over the time
     /// since the last one.
-    fn speed_estimate(&mut self, arrival: f64, ned: [f64; 2]) {
-        let last = self.last_speed_estimate.replace(arrival);
-        let Some(dt) = last.map(|l| arrival - l).filter(|&dt| dt > 0.0 && dt <= 1.0) else { return };
-        self.slam.dead_reckoning.add_velocity_ned(arrival, dt, ned);
-        if let Some(p) = self.slam.dead_reckoning.pose_at(arrival)
-            && self.dead_reckoning.stamps.last().is_none_or(|&t| arrival > t)
+    fn speed_estimate(&mut self, t: f64, ned: [f64; 2]) {
+        let last = self.last_speed_estimate.replace(t);
+        let Some(dt) = last.map(|l| t - l).filter(|&dt| dt > 0.0 && dt <= 1.0) else { return };
+        self.slam.dead_reckoning.add_velocity_ned(t, dt, ned);
+        if let Some(p) = self.slam.dead_reckoning.pose_at(t)
+            && self.dead_reckoning.stamps.last().is_none_or(|&last| t > last)
         {
-            self.dead_reckoning.push(arrival, p);
+            self.dead_reckoning.push(t, p);
         }
+    }
+
+    /// The SLAM's time of something arriving at `arrival_s` (the companion's clock).
+    pub fn time_at(&mut self, arrival_s: f64) -> f64 {
+        self.clock.at(arrival_s)
     }
 
     /// Sonar pings decoded so far.
