@@ -128,7 +128,8 @@ fn a_recording_played_through_a_pty_at_4x_gives_what_its_replay_gives() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let (live, replay) = (keyframes(&dir.join("run-out/keyframes.tum")), keyframes(&dir.join("replay-out/keyframes.tum")));
+    let (live, replay) =
+        (keyframes(&dir.join("run-out/keyframes.tum")), keyframes(&dir.join("replay-out/keyframes.tum")));
     assert!(replay.len() >= 20, "{} keyframes in the replay", replay.len());
     assert_eq!(live.len(), replay.len(), "keyframes live and in the replay");
     // The same keyframes at the same pings: their times differ by one offset (the clocks' start).

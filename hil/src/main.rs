@@ -434,10 +434,14 @@ fn play(
     let sent = std::fs::File::create(sent_path).with_context(|| format!("writing {}", sent_path.display()))?;
     let options = oislam_hil::playback::PlaybackOptions { speed, wait_for_companion: wait, linger_s };
     let waiting = || {
-        println!("waiting for the companion on {device}{}", if sonar_addr.is_some() { " and the sonar port" } else { "" });
+        println!(
+            "waiting for the companion on {device}{}",
+            if sonar_addr.is_some() { " and the sonar port" } else { "" }
+        );
         let _ = std::io::stdout().flush();
     };
-    let r = oislam_hil::playback::playback(records, port, served, Some(Box::new(BufWriter::new(sent))), options, waiting)?;
+    let r =
+        oislam_hil::playback::playback(records, port, served, Some(Box::new(BufWriter::new(sent))), options, waiting)?;
     std::fs::write(report_path, serde_json::to_string_pretty(&r)?)
         .with_context(|| format!("writing {}", report_path.display()))?;
     println!(

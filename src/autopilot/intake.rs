@@ -223,7 +223,9 @@ impl AutopilotClock {
     /// Autopilot seconds per companion second.
     fn pace(&self) -> f64 {
         match (self.recent.front(), self.recent.back()) {
-            (Some(&(a0, b0)), Some(&(a1, b1))) if a1 - a0 >= PACE_MIN_SPAN_S => ((b1 - b0) / (a1 - a0)).clamp(0.05, 50.0),
+            (Some(&(a0, b0)), Some(&(a1, b1))) if a1 - a0 >= PACE_MIN_SPAN_S => {
+                ((b1 - b0) / (a1 - a0)).clamp(0.05, 50.0)
+            }
             _ => 1.0,
         }
     }

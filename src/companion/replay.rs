@@ -6,9 +6,9 @@
 use super::config::CompanionConfig;
 use super::core::Companion;
 use super::estimate::EstimateStats;
+use crate::autopilot::intake::MavlinkFramer;
 use crate::autopilot::output::PositionEstimate;
 use crate::overhead::OverheadSource;
-use crate::autopilot::intake::MavlinkFramer;
 use crate::record::import::{Imported, MavlinkRawSource, OculusDumpSource, TlogSource, merge};
 use crate::record::{MAGIC, RecordError, RecordReader};
 use crate::slam::driver::NoClock;
