@@ -67,6 +67,10 @@ fn keyframes(path: &Path) -> Vec<[f64; 3]> {
 #[test]
 fn a_recording_played_through_a_pty_at_4x_gives_what_its_replay_gives() {
     let Some(hil) = hil_binary() else { return };
+    if !Path::new("/dev/ptmx").exists() {
+        eprintln!("SKIPPED: this machine has no pseudo-terminals (/dev/ptmx)");
+        return;
+    }
     let dir = std::env::temp_dir().join(format!("oislam-serial-playback-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     write_mission(&dir.join("mission.oisrec"));
