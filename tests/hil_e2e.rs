@@ -70,14 +70,15 @@ fn hil_binary() -> Option<PathBuf> {
 
 /// Runs the real `oislam-hil serve` with `serve_args` (after the sonar ports and the files it
 /// writes) and the real `oislam run` on the configuration it writes, edited by `edit`; returns
-/// the HIL's report. Each run gets its own directory `name`.
+/// the HIL's report and the estimates EKF3 took (its CSV). Each run gets its own directory
+/// `name`.
 fn hil_run(
     hil: &Path,
     name: &str,
     serve_args: &[String],
     edit: impl FnOnce(String) -> String,
     limit: Duration,
-) -> serde_json::Value {
+) -> (serde_json::Value, String) {
     let dir = std::env::temp_dir().join(format!("oislam-e2e-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("faults.toml"), FAULTS).unwrap();
@@ -118,8 +119,9 @@ fn hil_run(
     assert!(status.success());
     drop(companion);
     let r = serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    let estimates = std::fs::read_to_string(dir.join("report.estimates.csv")).unwrap();
     std::fs::remove_dir_all(&dir).ok();
-    r
+    (r, estimates)
 }
 
 fn args(a: &[&str]) -> Vec<String> {
@@ -131,7 +133,7 @@ fn companion_keeps_rate_latency_and_recovers_from_every_fault() {
     let Some(hil) = hil_binary() else { return };
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let serve = args(&["--speed", "4", "--duration", "135", "--mavlink-tcp", "127.0.0.1:0", "--faults", "faults.toml"]);
-    let r = hil_run(&hil, "faults", &serve, |c| c, Duration::from_secs(150));
+    let (r, _) = hil_run(&hil, "faults", &serve, |c| c, Duration::from_secs(150));
     eprintln!("{}", serde_json::to_string_pretty(&r).unwrap());
     let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
     assert!(f("estimate_rate_hz") >= 10.0, "rate {}", f("estimate_rate_hz"));
@@ -171,7 +173,7 @@ fn the_blueos_way_udp_from_the_router_to_the_companion() {
             .collect::<Vec<_>>()
             .join("\n")
     };
-    let r = hil_run(&hil, "udp", &serve, udpin, Duration::from_secs(60));
+    let (r, _) = hil_run(&hil, "udp", &serve, udpin, Duration::from_secs(60));
     assert!(r["estimate_rate_hz"].as_f64().unwrap() >= 10.0, "{r}");
     assert!(r["latency_after_ping_ms"]["p50"].as_f64().unwrap() <= 50.0, "{r}");
     assert_eq!(r["mavlink_connections"], 0, "the run went over UDP");
@@ -185,4 +187,59 @@ fn the_blueos_way_udp_from_the_router_to_the_companion() {
     eprintln!("relative to the first estimate: {rel}");
     assert!(rel["position_mae_m"].as_f64().unwrap() <= 0.5, "{rel}");
     assert!(rel["yaw_mae_deg"].as_f64().unwrap() <= 1.5, "{rel}");
+}
+
+/// The estimate is absolute in the map: when an overhead-image factor moves it by more than
+/// `reset_distance_m`, EKF3 must be told (`reset_counter` + 1) or it takes the step for motion.
+/// The initial fix is put 2.5 m north of the truth (its prior widened to admit that), so the
+/// first accepted factors pull the estimate back by more than the 1 m reset distance.
+#[test]
+fn an_overhead_factor_that_moves_the_estimate_goes_out_with_a_reset() {
+    let Some(hil) = hil_binary() else { return };
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    // The first factors are accepted near 165 s of fly-through-lr, where the route meets piers.
+    let serve = args(&["--speed", "4", "--duration", "220", "--mavlink-tcp", "127.0.0.1:0"]);
+    let shifted = |config: String| {
+        config
+            .lines()
+            .map(|l| match l.split_once(" = ") {
+                Some(("initial_north_m", v)) => format!("initial_north_m = {}", v.parse::<f64>().unwrap() + 2.5),
+                Some(("initial_sigma_m", _)) => "initial_sigma_m = 3.0".to_string(),
+                _ => l.to_string(),
+            })
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    let (r, csv) = hil_run(&hil, "reset", &serve, shifted, Duration::from_secs(120));
+    for k in ["rejected_non_finite", "rejected_frames", "rejected_time_not_increasing", "rejected_sender"] {
+        assert_eq!(r["ekf"][k], 0, "EKF3 would reject: {k}");
+    }
+    // wall_s,sim_s,north,east,yaw,true_north,true_east,true_yaw,sigma_m,reset_counter
+    let rows: Vec<Vec<f64>> =
+        csv.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect()).collect();
+    assert!(rows.len() > 200, "{} estimates", rows.len());
+    let mut jumps = 0;
+    for w in rows.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        let moved = (b[2] - a[2]).hypot(b[3] - a[3]);
+        let truly = (b[5] - a[5]).hypot(b[6] - a[6]);
+        if moved - truly > 1.0 {
+            jumps += 1;
+            assert_ne!(a[9], b[9], "a {:.2} m step at {:.1} s went out without a reset", moved - truly, b[1]);
+        }
+    }
+    let resets = r["ekf"]["resets"].as_u64().unwrap();
+    assert!(resets >= 1, "no reset: the factors never moved the estimate by 1 m ({jumps} steps)");
+    // The factors took the fix error out: after the first reset the error is less than half
+    // of what it was in the ten seconds before.
+    let first = rows.iter().position(|e| e[9] != rows[0][9]).unwrap();
+    let error =
+        |rows: &[Vec<f64>]| rows.iter().map(|e| (e[2] - e[5]).hypot(e[3] - e[6])).sum::<f64>() / rows.len() as f64;
+    let t_reset = rows[first][1];
+    let before: Vec<Vec<f64>> = rows[..first].iter().filter(|e| e[1] >= t_reset - 10.0).cloned().collect();
+    let (before, after) = (error(&before), error(&rows[first..]));
+    eprintln!(
+        "{resets} resets, {jumps} steps over 1 m; first reset at {t_reset:.1} s: error {before:.2} m before, {after:.2} m after"
+    );
+    assert!(after < 0.5 * before, "error {before:.2} m before the reset, {after:.2} m after");
 }
