@@ -96,6 +96,29 @@ def factor_errors(d, method_dir):
     return errors
 
 
+def carving_error_removed(d, method_dir):
+    """Every registration (accepted into the graph or not): (carving error, registration error)
+    against the truth, metres, and the share of the carving error left along its own direction
+    (0: the registration found the whole offset; 1: it said the estimate was right)."""
+    csv = os.path.join(method_dir, "overhead_factors.csv")
+    if not os.path.exists(csv):
+        return []
+    truth = read_tum(os.path.join(d, "ground_truth.tum"))
+    times = [r[0] for r in truth]
+    out = []
+    for line in open(csv).read().splitlines()[1:]:
+        f = line.split(",")
+        if f[2] != "registered":
+            continue
+        t, n, e, cn, ce = (float(f[i]) for i in (1, 3, 4, 6, 7))
+        g = truth[min(bisect.bisect_left(times, t), len(truth) - 1)]
+        carved, got = (cn - g[1], ce - g[2]), (n - g[1], e - g[2])
+        c2 = carved[0] ** 2 + carved[1] ** 2
+        left = (got[0] * carved[0] + got[1] * carved[1]) / c2 if c2 > 0.09 else None
+        out.append((math.sqrt(c2), math.hypot(*got), left))
+    return out
+
+
 def one(work, world, trajectory, seed, config, methods, outlines=False, reuse=False):
     d = os.path.join(work, f"{trajectory}-{seed}")
     if not all(os.path.exists(os.path.join(d, f)) for f in ("mission.oisrec", "outlines.geojson")):
@@ -113,6 +136,7 @@ def one(work, world, trajectory, seed, config, methods, outlines=False, reuse=Fa
         out[method]["factor_errors"] = errors
         # "Wrong": more than 1 m or 2 deg from the truth.
         out[method]["wrong_accepted"] = sum(p > 1.0 or y > 2.0 for p, y in errors)
+        out[method]["registrations"] = carving_error_removed(d, o)
     out["floor"] = fix_floor(d, methods[0])
     return trajectory, seed, out
 
@@ -172,6 +196,19 @@ def main():
         print(
             f"  {m}: {len(errors)} factors; position median {q(pos, 0.5):.2f} m, p90 {q(pos, 0.9):.2f} m, max {max(pos):.2f} m; "
             f"heading median {q(yaw, 0.5):.2f} deg, p90 {q(yaw, 0.9):.2f} deg, max {max(yaw):.2f} deg"
+        )
+    print()
+    print("every registration against the truth (all runs): the carving error, what the registration")
+    print("left of it, and the share left along its direction (median over carving errors > 0.3 m)")
+    for m in methods:
+        regs = [r for _, _, out in rows for r in out[m].get("registrations", [])]
+        if not regs:
+            continue
+        q = lambda v, p: sorted(v)[int(p * (len(v) - 1))]
+        left = [r[2] for r in regs if r[2] is not None]
+        print(
+            f"  {m}: {len(regs)} registrations; carving error median {q([r[0] for r in regs], 0.5):.2f} m, "
+            f"after registration {q([r[1] for r in regs], 0.5):.2f} m; share left {q(left, 0.5) if left else float('nan'):.2f}"
         )
 
 
