@@ -3,9 +3,12 @@
 //! companion must keep estimates at >= 10 Hz, answer each ping within 50 ms (median), pass
 //! EKF3's checks, and recover from every fault within 2 s of its end without a restart.
 
+mod common;
+
+use common::{Reaper, hil_binary, wait_for_file};
 use std::net::UdpSocket;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 const FAULTS: &str = r#"
@@ -49,25 +52,6 @@ duration_s = 8
 /// One HIL run at a time: two would share the two cores and each other's timing.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-struct Reaper(Child);
-
-impl Drop for Reaper {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn hil_binary() -> Option<PathBuf> {
-    let p = PathBuf::from(env!("CARGO_BIN_EXE_oislam")).with_file_name("oislam-hil");
-    if p.exists() {
-        Some(p)
-    } else {
-        eprintln!("SKIPPED: {} not built (run cargo test --workspace)", p.display());
-        None
-    }
-}
-
 /// Runs the real `oislam-hil serve` with `serve_args` (after the sonar ports and the files it
 /// writes) and the real `oislam run` on the configuration it writes, edited by `edit`; returns
 /// the HIL's report and the estimates EKF3 took (its CSV). Each run gets its own directory
@@ -93,12 +77,7 @@ fn hil_run(
         .spawn()
         .unwrap();
     let mut server = Reaper(server);
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !dir.join("companion.toml").exists() {
-        assert!(Instant::now() < deadline, "oislam-hil wrote no companion configuration");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_millis(100));
+    wait_for_file(&dir.join("companion.toml"), "oislam-hil serve");
     let config = edit(std::fs::read_to_string(dir.join("companion.toml")).unwrap());
     std::fs::write(dir.join("companion.toml"), config).unwrap();
     let companion = Command::new(env!("CARGO_BIN_EXE_oislam"))

@@ -4,10 +4,9 @@
 
 mod common;
 
-use oislam::geometry::Point2;
 use oislam::record::{RecordWriter, Stream};
 use oislam::sim::mission::SIM_EPOCH_UNIX_NS;
-use oislam::sim::{MissionConfig, Trajectory, builtin_world, run_mission};
+use oislam::sim::{MissionConfig, builtin_world, run_mission};
 use std::path::Path;
 use std::process::Command;
 
@@ -20,12 +19,7 @@ fn oislam(args: &[&str]) -> String {
 
 fn mission() -> Vec<oislam::sim::mission::Arrival> {
     let world = builtin_world("val-marina").unwrap();
-    let trajectory = Trajectory::through(
-        "channel",
-        2.0,
-        0.8,
-        vec![Point2::new(30.0, 52.0), Point2::new(47.0, 46.0), Point2::new(47.0, 16.0), Point2::new(51.0, 16.0)],
-    );
+    let trajectory = common::channel_trajectory();
     let mut out = Vec::new();
     run_mission(
         &world,

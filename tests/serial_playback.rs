@@ -4,41 +4,19 @@
 //! agrees with `oislam replay` of the same recording (timing differs, the data do not), and
 //! what it sent back decodes with pymavlink.
 
-use oislam::geometry::Point2;
+mod common;
+
+use common::{Reaper, channel_trajectory, hil_binary, wait_for_file};
 use oislam::record::RecordWriter;
-use oislam::sim::{MissionConfig, Trajectory, builtin_world, run_mission};
+use oislam::sim::{MissionConfig, builtin_world, run_mission};
 use std::net::UdpSocket;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-struct Reaper(Child);
-
-impl Drop for Reaper {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn hil_binary() -> Option<PathBuf> {
-    let p = PathBuf::from(env!("CARGO_BIN_EXE_oislam")).with_file_name("oislam-hil");
-    if p.exists() {
-        Some(p)
-    } else {
-        eprintln!("SKIPPED: {} not built (run cargo test --workspace)", p.display());
-        None
-    }
-}
 
 fn write_mission(path: &Path) {
     let world = builtin_world("val-marina").unwrap();
-    let trajectory = Trajectory::through(
-        "channel",
-        2.0,
-        0.8,
-        vec![Point2::new(30.0, 52.0), Point2::new(47.0, 46.0), Point2::new(47.0, 16.0), Point2::new(51.0, 16.0)],
-    );
+    let trajectory = channel_trajectory();
     let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
     let mut w = RecordWriter::new(file, "serial-playback-test", 0, Default::default()).unwrap();
     run_mission(
@@ -85,12 +63,7 @@ fn a_recording_played_through_a_pty_at_4x_gives_what_its_replay_gives() {
         .spawn()
         .unwrap();
     let mut player = Reaper(player);
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !dir.join("companion.toml").exists() {
-        assert!(Instant::now() < deadline, "oislam-hil playback wrote no companion configuration");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_millis(100));
+    wait_for_file(&dir.join("companion.toml"), "oislam-hil playback");
     let config = std::fs::read_to_string(dir.join("companion.toml")).unwrap();
     assert!(config.contains("connection = \"serial:/dev/pts/"), "{config}");
     let companion = Command::new(env!("CARGO_BIN_EXE_oislam"))

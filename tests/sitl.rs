@@ -4,19 +4,13 @@
 //! says SKIPPED only when neither exists. Each run has its own working directory and port
 //! offset (`-I`), so it can run beside other tests.
 
+mod common;
+
+use common::Reaper;
 use std::net::{TcpListener, UdpSocket};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
-
-struct Reaper(Child);
-
-impl Drop for Reaper {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 fn sitl_binary() -> Option<PathBuf> {
     let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/sitl/ardusub");

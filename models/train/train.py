@@ -93,15 +93,16 @@ def load(directory):
     return np.asarray(inputs), np.asarray(labels), fan
 
 
-def augment(x, y, rng, speckle_sigma):
+def augment(x, y, w, rng, speckle_sigma):
     """Random port-starboard flips (the fan is symmetric, so a mirrored sample is a real one;
     a range flip would put the sonar at the far edge) and Gaussian speckle noise on the inputs
-    (x + x * n, n ~ N(0, sigma))."""
+    (x + x * n, n ~ N(0, sigma)). The cell weights `w` are flipped with the label."""
     flip = torch.from_numpy(rng.random(x.shape[0]) < 0.5)
     x = torch.where(flip[:, None, None, None], x.flip(-1), x)
     y = torch.where(flip[:, None, None], y.flip(-1), y)
+    w = torch.where(flip[:, None, None], w.flip(-1), w)
     noise = torch.from_numpy(rng.normal(0.0, speckle_sigma, size=x.shape).astype(np.float32))
-    return x + x * noise, y
+    return x + x * noise, y, w
 
 
 def structure_probability(model, inputs, batch=64):
@@ -169,9 +170,13 @@ def train(args, train_inputs, train_labels, augmentation, log, after_epoch=None)
             idx = np.sort(order[i : i + args.batch])
             x = torch.from_numpy(train_inputs[idx].astype(np.float32))
             y = torch.from_numpy(train_labels[idx].astype(np.int64))
+            # Cells where the label differs from the candidate are where the structure moved:
+            # the few cells that say how far, outnumbered by those that agree anyway.
+            moved = (train_inputs[idx][:, 0] > 0) != (train_labels[idx] > 0)
+            w = torch.from_numpy(1.0 + args.moved_weight * moved.astype(np.float32))
             if augmentation:
-                x, y = augment(x, y, rng, args.speckle_sigma)
-            loss = F.cross_entropy(model.logits(x), y)
+                x, y, w = augment(x, y, w, rng, args.speckle_sigma)
+            loss = (F.cross_entropy(model.logits(x), y, reduction="none") * w).mean()
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -223,6 +228,7 @@ def main():
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--speckle-sigma", type=float, default=0.3)
+    ap.add_argument("--moved-weight", type=float, default=0.0, help="extra loss weight on cells where the label differs from the candidate")
     ap.add_argument("--max-train", type=int, default=0, help="use at most this many training samples")
     ap.add_argument("--max-val", type=int, default=0, help="use at most this many validation samples")
     ap.add_argument("--ablation", action="store_true", help="also train without augmentation")

@@ -1,7 +1,11 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
-use std::path::PathBuf;
+use oislam::geometry::Point2;
+use oislam::sim::Trajectory;
+use std::path::{Path, PathBuf};
+use std::process::Child;
+use std::time::{Duration, Instant};
 
 /// `shared/data/<rel>` beside the checkout (or under `$OISLAM_SHARED_DATA`), or `None` with a
 /// note that the calling test is skipped: a fresh clone without the data still passes.
@@ -16,4 +20,47 @@ pub fn shared_data(rel: &str) -> Option<PathBuf> {
         eprintln!("SKIPPED: {} not found (shared data absent)", p.display());
         None
     }
+}
+
+/// A short run up one of val-marina's channels: about 75 s of mission, enough keyframes to
+/// compare two ways of running the same recording.
+pub fn channel_trajectory() -> Trajectory {
+    Trajectory::through(
+        "channel",
+        2.0,
+        0.8,
+        vec![Point2::new(30.0, 52.0), Point2::new(47.0, 46.0), Point2::new(47.0, 16.0), Point2::new(51.0, 16.0)],
+    )
+}
+
+/// A child process killed when the test lets go of it, passing or failing.
+pub struct Reaper(pub Child);
+
+impl Drop for Reaper {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The `oislam-hil` binary beside `oislam`, or `None` with a note that the test is skipped.
+pub fn hil_binary() -> Option<PathBuf> {
+    let p = PathBuf::from(env!("CARGO_BIN_EXE_oislam")).with_file_name("oislam-hil");
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!("SKIPPED: {} not built (run cargo test --workspace)", p.display());
+        None
+    }
+}
+
+/// Waits up to 20 s for the file a harness writes once its ports are bound (then a moment for
+/// the write to finish).
+pub fn wait_for_file(path: &Path, writer: &str) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !path.exists() {
+        assert!(Instant::now() < deadline, "{writer} wrote no {}", path.display());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(100));
 }
