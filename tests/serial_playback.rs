@@ -42,6 +42,18 @@ fn keyframes(path: &Path) -> Vec<[f64; 3]> {
         .collect()
 }
 
+/// The factors of a g2o file by keyframe pair: (dx, dy, dyaw) of each, in the file's order
+/// (odometry first, then the scan match when one was taken).
+fn edges(path: &Path) -> std::collections::HashMap<(usize, usize), Vec<[f64; 3]>> {
+    let mut out: std::collections::HashMap<(usize, usize), Vec<[f64; 3]>> = Default::default();
+    for l in std::fs::read_to_string(path).unwrap().lines().filter(|l| l.starts_with("EDGE_SE2")) {
+        let v: Vec<&str> = l.split_whitespace().collect();
+        let n = |i: usize| v[i].parse::<f64>().unwrap();
+        out.entry((v[1].parse().unwrap(), v[2].parse().unwrap())).or_default().push([n(3), n(4), n(5)]);
+    }
+    out
+}
+
 #[test]
 fn a_recording_played_through_a_pty_at_4x_gives_what_its_replay_gives() {
     let Some(hil) = hil_binary() else { return };
@@ -110,15 +122,44 @@ fn a_recording_played_through_a_pty_at_4x_gives_what_its_replay_gives() {
     assert!(replay.len() >= 20, "{} keyframes in the replay", replay.len());
     assert_eq!(live.len(), replay.len(), "keyframes live and in the replay");
     // The same keyframes at the same pings: their times differ by one offset (the clocks' start).
-    let offset = replay[0][0] - live[0][0];
-    let mut worst = (0.0f64, 0.0f64);
-    for (l, r) in live.iter().zip(&replay) {
-        worst.0 = worst.0.max(((r[0] - l[0]) - offset).abs());
-        worst.1 = worst.1.max((r[1] - l[1]).hypot(r[2] - l[2]));
+    let mut offsets: Vec<f64> = live.iter().zip(&replay).map(|(l, r)| r[0] - l[0]).collect();
+    offsets.sort_by(f64::total_cmp);
+    let offset = offsets[offsets.len() / 2];
+    let late = live.iter().zip(&replay).map(|(l, r)| ((r[0] - l[0]) - offset).abs()).fold(0.0, f64::max);
+    assert!(late < 0.02, "keyframe times differ by up to {late} s");
+    // The same data: every odometry factor (dead reckoning between keyframes) agrees.
+    let (live_graph, replay_graph) = (edges(&dir.join("run-out/graph.g2o")), edges(&dir.join("replay-out/graph.g2o")));
+    for k in 1..replay.len() {
+        let (a, b) = (live_graph[&(k - 1, k)][0], replay_graph[&(k - 1, k)][0]);
+        let d = (a[0] - b[0]).hypot(a[1] - b[1]);
+        assert!(d < 0.005 && (a[2] - b[2]).abs() < 1e-3, "odometry {} -> {k} differs: {a:?} against {b:?}", k - 1);
     }
-    eprintln!("{} keyframes; largest time difference {:.4} s, position {:.4} m", live.len(), worst.0, worst.1);
-    assert!(worst.0 < 0.02, "keyframe times differ by up to {} s", worst.0);
-    assert!(worst.1 <= 0.05, "keyframes differ by up to {} m", worst.1);
+    // The same trajectory while the SLAM takes the same decisions. A scan match at its gate's
+    // edge can go either way on a tenth of a millimetre of difference; past such a decision the
+    // two part by its correction, so one is allowed, and only at the edge of the gate.
+    let differs = (1..replay.len()).find(|&k| live_graph[&(k - 1, k)].len() != replay_graph[&(k - 1, k)].len());
+    if let Some(k) = differs {
+        let matched = if live_graph[&(k - 1, k)].len() > 1 { &live_graph } else { &replay_graph };
+        let (odometry, scan) = (matched[&(k - 1, k)][0], matched[&(k - 1, k)][1]);
+        let correction = (scan[0] - odometry[0]).hypot(scan[1] - odometry[1]);
+        let turn = (scan[2] - odometry[2]).abs().to_degrees();
+        eprintln!(
+            "the scan match {} -> {k} was taken in one run only: correction {correction:.3} m, {turn:.2} deg",
+            k - 1
+        );
+        let gate = oislam::slam::driver::SlamConfig::default().ssm;
+        assert!(
+            correction > 0.85 * gate.max_translation_m || turn > 0.85 * gate.max_rotation_deg,
+            "a scan match well inside its gates was decided differently"
+        );
+        assert!(k >= replay.len() / 2, "the decisions parted at keyframe {k} of {}", replay.len());
+        let after = (k + 1..replay.len()).find(|&j| live_graph[&(j - 1, j)].len() != replay_graph[&(j - 1, j)].len());
+        assert!(after.is_none(), "a second scan match decided differently, {:?}", after);
+    }
+    let agree = differs.unwrap_or(replay.len());
+    let apart = live[..agree].iter().zip(&replay).map(|(l, r)| (r[1] - l[1]).hypot(r[2] - l[2])).fold(0.0, f64::max);
+    eprintln!("{} keyframes; times within {late:.4} s; the first {agree} within {apart:.4} m", live.len());
+    assert!(apart <= 0.05, "keyframes differ by up to {apart} m");
 
     // What the companion sent, as the autopilot would have received it, through pymavlink.
     if Command::new("python3").args(["-c", "import pymavlink"]).status().is_ok_and(|s| s.success()) {
