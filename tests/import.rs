@@ -224,6 +224,23 @@ fn a_raw_mavlink_capture_imports_every_frame_timed_from_the_autopilots_boot_cloc
     // The log is 263 s long; its boot clock spans the same.
     let span = (back.last().unwrap().0 - back[0].0) as f64 * 1e-9;
     assert!((200.0..300.0).contains(&span), "{span}");
+    // `oislam replay` takes the capture as it is, noise at its very start included.
+    let dir = std::env::temp_dir().join(format!("oislam-raw-replay-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("capture.bin"), &raw).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_oislam"))
+        .arg("replay")
+        .arg(dir.join("capture.bin"))
+        .arg("--out")
+        .arg(dir.join("replay"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("replay/report.json")).unwrap()).unwrap();
+    assert_eq!(report["mavlink_frames"].as_u64(), Some(back.len() as u64), "{report}");
+    assert!((200.0..300.0).contains(&report["duration_s"].as_f64().unwrap()), "{report}");
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 mod damaged_tlogs {
