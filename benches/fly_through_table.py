@@ -76,23 +76,30 @@ def outlines_map(d):
     return path
 
 
+def registrations(d, method_dir):
+    """Each registration of a run's overhead_factors.csv with the truth at its keyframe:
+    (fields, truth row), and whether it went into the graph."""
+    csv = os.path.join(method_dir, "overhead_factors.csv")
+    if not os.path.exists(csv):
+        return
+    truth = read_tum(os.path.join(d, "ground_truth.tum"))
+    times = [r[0] for r in truth]
+    for line in open(csv).read().splitlines()[1:]:
+        f = line.split(",")
+        if f[2] == "registered":
+            g = truth[min(bisect.bisect_left(times, float(f[1])), len(truth) - 1)]
+            # time, north, east, yaw, carved north, east, yaw, overlap
+            yield [float(f[1])] + [float(v) for v in f[3:10]], g, f[-1] == "true"
+
+
 def factor_errors(d, method_dir):
     """Position (m) and heading (deg) errors of the accepted overhead-image factors against the truth
     at their keyframes."""
-    csv = os.path.join(method_dir, "overhead_factors.csv")
-    if not os.path.exists(csv):
-        return []
-    truth = read_tum(os.path.join(d, "ground_truth.tum"))
-    times = [r[0] for r in truth]
     errors = []
-    for line in open(csv).read().splitlines()[1:]:
-        f = line.split(",")
-        if f[2] != "registered" or f[-1] != "true":
-            continue
-        t, n, e, yaw = (float(f[i]) for i in (1, 3, 4, 5))
-        g = truth[min(bisect.bisect_left(times, t), len(truth) - 1)]
-        dyaw = math.degrees(math.atan2(math.sin(yaw - g[3]), math.cos(yaw - g[3])))
-        errors.append((math.hypot(n - g[1], e - g[2]), abs(dyaw)))
+    for (_, n, e, yaw, *_), g, in_graph in registrations(d, method_dir):
+        if in_graph:
+            dyaw = math.degrees(math.atan2(math.sin(yaw - g[3]), math.cos(yaw - g[3])))
+            errors.append((math.hypot(n - g[1], e - g[2]), abs(dyaw)))
     return errors
 
 
@@ -100,18 +107,8 @@ def carving_error_removed(d, method_dir):
     """Every registration (accepted into the graph or not): (carving error, registration error)
     against the truth, metres, and the share of the carving error left along its own direction
     (0: the registration found the whole offset; 1: it said the estimate was right)."""
-    csv = os.path.join(method_dir, "overhead_factors.csv")
-    if not os.path.exists(csv):
-        return []
-    truth = read_tum(os.path.join(d, "ground_truth.tum"))
-    times = [r[0] for r in truth]
     out = []
-    for line in open(csv).read().splitlines()[1:]:
-        f = line.split(",")
-        if f[2] != "registered":
-            continue
-        t, n, e, cn, ce = (float(f[i]) for i in (1, 3, 4, 6, 7))
-        g = truth[min(bisect.bisect_left(times, t), len(truth) - 1)]
+    for (_, n, e, _, cn, ce, *_), g, _ in registrations(d, method_dir):
         carved, got = (cn - g[1], ce - g[2]), (n - g[1], e - g[2])
         c2 = carved[0] ** 2 + carved[1] ** 2
         left = (got[0] * carved[0] + got[1] * carved[1]) / c2 if c2 > 0.09 else None
