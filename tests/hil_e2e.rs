@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{Reaper, hil_binary, wait_for_file};
+use common::{Reaper, hil_binary, spawn_companion, wait_for_file};
 use std::net::UdpSocket;
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -80,13 +80,7 @@ fn hil_run(
     wait_for_file(&dir.join("companion.toml"), "oislam-hil serve");
     let config = edit(std::fs::read_to_string(dir.join("companion.toml")).unwrap());
     std::fs::write(dir.join("companion.toml"), config).unwrap();
-    let companion = Command::new(env!("CARGO_BIN_EXE_oislam"))
-        .current_dir(&dir)
-        .args(["run", "--config", "companion.toml", "--out", "run-out"])
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let companion = Reaper(companion);
+    let companion = spawn_companion(&dir);
     let deadline = Instant::now() + limit;
     let status = loop {
         if let Some(s) = server.0.try_wait().unwrap() {

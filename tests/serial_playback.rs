@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{Reaper, channel_trajectory, hil_binary, wait_for_file};
+use common::{Reaper, channel_trajectory, hil_binary, spawn_companion, wait_for_file};
 use oislam::record::RecordWriter;
 use oislam::sim::{MissionConfig, builtin_world, run_mission};
 use std::net::UdpSocket;
@@ -78,13 +78,7 @@ fn a_recording_played_through_a_pty_at_4x_gives_what_its_replay_gives() {
     wait_for_file(&dir.join("companion.toml"), "oislam-hil playback");
     let config = std::fs::read_to_string(dir.join("companion.toml")).unwrap();
     assert!(config.contains("connection = \"serial:/dev/pts/"), "{config}");
-    let companion = Command::new(env!("CARGO_BIN_EXE_oislam"))
-        .current_dir(&dir)
-        .args(["run", "--config", "companion.toml", "--out", "run-out"])
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut companion = Reaper(companion);
+    let mut companion = spawn_companion(&dir);
     let deadline = Instant::now() + Duration::from_secs(90);
     let status = loop {
         if let Some(s) = player.0.try_wait().unwrap() {

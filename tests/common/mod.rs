@@ -4,7 +4,7 @@
 use oislam::geometry::Point2;
 use oislam::sim::Trajectory;
 use std::path::{Path, PathBuf};
-use std::process::Child;
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// `shared/data/<rel>` beside the checkout (or under `$OISLAM_SHARED_DATA`), or `None` with a
@@ -63,4 +63,15 @@ pub fn wait_for_file(path: &Path, writer: &str) {
         std::thread::sleep(Duration::from_millis(50));
     }
     std::thread::sleep(Duration::from_millis(100));
+}
+
+/// The real `oislam run` on `dir/companion.toml`, writing its last state to `dir/run-out`.
+pub fn spawn_companion(dir: &Path) -> Reaper {
+    let child = Command::new(env!("CARGO_BIN_EXE_oislam"))
+        .current_dir(dir)
+        .args(["run", "--config", "companion.toml", "--out", "run-out"])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    Reaper(child)
 }
