@@ -493,6 +493,28 @@ mod tests {
     }
 
     #[test]
+    fn a_device_clock_takes_its_quickest_recent_report_and_starts_again_when_it_loses_time() {
+        let mut c = DeviceClock::default();
+        // Reports every 0.2 s of the device's clock, handed over 5-25 ms late, one 5 ms late.
+        let late = [0.025, 0.005, 0.015, 0.025, 0.02];
+        for (i, l) in late.iter().enumerate() {
+            let d = 10.0 + 0.2 * i as f64;
+            let t = c.time(d, 100.0 + 0.2 * i as f64 + l);
+            // From the 5 ms one on, every report is timed 5 ms after its device time.
+            if i >= 1 {
+                assert!((t - (100.0 + 0.2 * i as f64 + 0.005)).abs() < 1e-9, "{i}: {t}");
+            }
+        }
+        // Reports lost with their intervals: the device's clock is 2 s behind its arrivals and
+        // starts again from this report, never going back.
+        let t = c.time(11.0, 103.0);
+        assert!((t - 103.0).abs() < 1e-9, "{t}");
+        assert!((c.time(11.2, 103.21) - 103.2).abs() < 1e-9);
+        // No usable device time: the arrival.
+        assert!((c.time(0.0, 104.0) - 104.0).abs() < 1e-9);
+    }
+
+    #[test]
     fn sequence_numbers_tell_lost_repeated_and_late_frames_once_trusted() {
         let mut w = SequenceWatch::default();
         // A sender stuck at 0 (a REST bridge) is never judged.
