@@ -355,9 +355,8 @@ fn run(cli: Cli) -> Result<()> {
 
 const DEFAULT_PARAMS: &str = include_str!("../../firmware-params/ardusub-4.5-extnav.params");
 
-/// A companion configuration that talks to this run: the autopilot on its TCP port, the sonar
-/// at its data port, and the map: the world's overhead image and mask written beside the file,
-/// the dive starting where the mission does, perturbed by sigma 1 m and 1 deg (the paper's fix).
+/// `oislam-hil playback`: opens the log and the port (or makes a pseudo-terminal), writes the
+/// companion configuration for them, plays, and reports.
 #[allow(clippy::too_many_arguments)]
 fn play(
     log: &Path,
@@ -411,18 +410,7 @@ fn play(
     };
     let sonar_addr = served.as_ref().map(|s| s.data.local_addr()).transpose()?;
     if let Some(path) = config_path {
-        let mut text = format!(
-            "# Written by oislam-hil playback for this run.\n[autopilot]\nconnection = \"serial:{device}:{baud}\"\n\n"
-        );
-        if let Some(a) = sonar_addr {
-            text.push_str(&format!(
-                "[sonar]\naddress = \"{}\"\ndata_port = {}\nstatus_port = {}\n\n",
-                a.ip(),
-                a.port(),
-                sonar.1.port()
-            ));
-        }
-        text.push_str("[recorder]\ndirectory = \"recordings\"\n");
+        let text = endpoint_sections("playback", &format!("serial:{device}:{baud}"), sonar_addr.map(|a| (a, sonar.1)));
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
     }
     println!(
@@ -467,6 +455,9 @@ fn play(
     Ok(())
 }
 
+/// A companion configuration that talks to this run: the autopilot on its TCP port, the sonar
+/// at its data port, and the map: the world's overhead image and mask written beside the file,
+/// the dive starting where the mission does, perturbed by sigma 1 m and 1 deg (the paper's fix).
 fn companion_config_text(
     path: &Path,
     world: &World,
@@ -490,15 +481,24 @@ fn companion_config_text(
         map: MapConfig,
     }
     let map = toml::to_string(&MapSection { map }).context("map section")?;
-    Ok(format!(
-        "# Written by oislam-hil serve for this run.\n\
-         [autopilot]\nconnection = \"tcpout:{mavlink}\"\n\n\
-         [sonar]\naddress = \"{}\"\ndata_port = {}\nstatus_port = {}\n\n\
-         [recorder]\ndirectory = \"recordings\"\n\n{map}",
-        sonar.ip(),
-        sonar.port(),
-        status.port(),
-    ))
+    Ok(format!("{}\n{map}", endpoint_sections("serve", &format!("tcpout:{mavlink}"), Some((sonar, status)))))
+}
+
+/// The configuration's link sections: the autopilot connection, the sonar's data port and the
+/// port its status goes to (when there is a sonar), recordings beside the file.
+fn endpoint_sections(tool: &str, connection: &str, sonar: Option<(SocketAddr, SocketAddr)>) -> String {
+    let mut text =
+        format!("# Written by oislam-hil {tool} for this run.\n[autopilot]\nconnection = \"{connection}\"\n\n");
+    if let Some((data, status)) = sonar {
+        text.push_str(&format!(
+            "[sonar]\naddress = \"{}\"\ndata_port = {}\nstatus_port = {}\n\n",
+            data.ip(),
+            data.port(),
+            status.port()
+        ));
+    }
+    text.push_str("[recorder]\ndirectory = \"recordings\"\n");
+    text
 }
 
 fn print_report(r: &ServeReport) {
