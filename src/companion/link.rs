@@ -137,9 +137,10 @@ pub async fn run_autopilot_link(
     }
 }
 
-async fn record(to_core: &mpsc::Sender<Input>, clock: &Clock, bytes: &[u8]) {
+/// Bytes from the autopilot that arrived at `t_ns`, to the core.
+async fn record(to_core: &mpsc::Sender<Input>, t_ns: u64, bytes: Vec<u8>) {
     // The core may be slow for a moment (a keyframe): wait rather than lose bytes.
-    let _ = to_core.send(Input::Record { stream: Stream::Mavlink, t_ns: clock.now_ns(), bytes: bytes.to_vec() }).await;
+    let _ = to_core.send(Input::Record { stream: Stream::Mavlink, t_ns, bytes }).await;
 }
 
 async fn session(
@@ -177,7 +178,7 @@ async fn session(
                                 silent = false;
                                 tracing::info!(link = %name, "autopilot link hears again");
                             }
-                            record(to_core, clock, &buf[..n]).await;
+                            record(to_core, clock.now_ns(), buf[..n].to_vec()).await;
                         }
                         // A port-unreachable answer to our send: the peer is not up yet.
                         Ok(Err(e)) if e.kind() == std::io::ErrorKind::ConnectionRefused => {}
@@ -241,9 +242,7 @@ async fn session(
             loop {
                 tokio::select! {
                     r = rx.recv() => match r {
-                        Some(Ok((t_ns, bytes))) => {
-                            let _ = to_core.send(Input::Record { stream: Stream::Mavlink, t_ns, bytes }).await;
-                        }
+                        Some(Ok((t_ns, bytes))) => record(to_core, t_ns, bytes).await,
                         Some(Err(e)) => return Err(io(e)),
                         None => return Ok(()),
                     },
@@ -269,7 +268,7 @@ async fn tcp_session(
         tokio::select! {
             r = rd.read(&mut buf) => match r? {
                 0 => return Ok(()),
-                n => record(to_core, clock, &buf[..n]).await,
+                n => record(to_core, clock.now_ns(), buf[..n].to_vec()).await,
             },
             Some(bytes) = from_core.recv() => wr.write_all(&bytes).await?,
         }
