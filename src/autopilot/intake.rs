@@ -198,10 +198,11 @@ impl AutopilotClock {
         t
     }
 
-    /// The time of something that arrived at `arrival_s` and carries no time of its own.
-    pub fn at(&mut self, arrival_s: f64) -> f64 {
-        self.last = self.last.max(self.predict(arrival_s));
-        self.last
+    /// The time of something that arrived at `arrival_s` and carries no time of its own. A
+    /// function of the arrival alone: the sonar's and the autopilot's links reach the core
+    /// through separate tasks, and a record handed over after later ones keeps its own time.
+    pub fn at(&self, arrival_s: f64) -> f64 {
+        self.predict(arrival_s)
     }
 
     /// The boot time at `arrival_s` by the messages of the last second, each carried forward

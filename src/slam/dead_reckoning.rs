@@ -218,6 +218,19 @@ impl DeadReckoning {
         self.pose
     }
 
+    /// Whether both the DVL and the AHRS have reported past `t`: the pose at `t` is then
+    /// interpolated, and nothing that arrives later changes it.
+    pub fn covers(&self, t: f64) -> bool {
+        self.history.last().is_some_and(|h| h.0 >= t) && self.attitude.last().is_some_and(|a| a.0 >= t)
+    }
+
+    /// The time of the newest DVL or AHRS sample.
+    pub fn newest_sample(&self) -> Option<f64> {
+        let dvl = self.history.last().map(|h| h.0);
+        let ahrs = self.attitude.last().map(|a| a.0);
+        dvl.into_iter().chain(ahrs).reduce(f64::max)
+    }
+
     /// The dead-reckoned pose at `t`: interpolated between reports; after the last one,
     /// extrapolated at its velocity with the current heading (up to `bridge_limit_s`, then held).
     /// `None` before the first report.

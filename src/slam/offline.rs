@@ -154,6 +154,13 @@ const DEVICE_CLOCK_GAP_S: f64 = 30.0;
 /// that no interval covers), and it starts again from this one.
 const DEVICE_CLOCK_LAG_S: f64 = 0.5;
 
+/// A ping waits for the DVL and the AHRS to report past its time, so that its pose is
+/// interpolated whatever order the sonar's and the autopilot's links delivered them in (a
+/// replay and a live run then agree); past this much newer data it goes on extrapolated.
+const PING_WAIT_S: f64 = 0.5;
+/// At most this many pings wait (a sonar without an autopilot would otherwise queue forever).
+const MAX_WAITING_PINGS: usize = 8;
+
 impl DeviceClock {
     fn time(&mut self, device_s: f64, arrived_s: f64) -> f64 {
         let usable = device_s.is_finite() && device_s > 0.0;
@@ -206,6 +213,10 @@ pub struct Feeder {
     last_speed_estimate: Option<f64>,
     overhead: Option<(OverheadWorker, OverheadStats)>,
     overhead_outcomes: Vec<OverheadOutcome>,
+    /// The latest time handed out by [`Feeder::time_at`]: estimates never go back.
+    latest_time: f64,
+    /// Pings (time, image) waiting for the dead reckoning to cover them.
+    waiting_pings: std::collections::VecDeque<(f64, PolarImage)>,
 }
 
 impl Feeder {
@@ -232,6 +243,8 @@ impl Feeder {
             last_speed_estimate: None,
             overhead: None,
             overhead_outcomes: Vec::new(),
+            latest_time: f64::NEG_INFINITY,
+            waiting_pings: Default::default(),
         }
     }
 
@@ -326,6 +339,7 @@ impl Feeder {
                         }
                     }
                     fed.messages.push((header, m));
+                    self.release_pings(made, false);
                 }
             }
             Stream::OculusTcp => {
@@ -341,11 +355,8 @@ impl Feeder {
                                     - 2.0 * img.max_range() / c
                                     - frame.len() as f64 * ETHERNET_S_PER_BYTE;
                                 let t = self.ping_clock.time(p.ping_start_time, arrived);
-                                self.take_overhead_outcomes(t);
-                                if let Some(k) = self.slam.add_ping(t, &img) {
-                                    self.query_overhead(k);
-                                    made.push(k);
-                                }
+                                self.waiting_pings.push_back((t, img));
+                                self.release_pings(made, false);
                             }
                             Ok(_) => {}
                             Err(_) => self.bad_pings += 1,
@@ -368,6 +379,25 @@ impl Feeder {
         fed
     }
 
+    /// Hands the driver the waiting pings whose time the dead reckoning covers, has passed by
+    /// [`PING_WAIT_S`], or (with `all`) every one; `made` gets the keyframes they became.
+    fn release_pings(&mut self, made: &mut Vec<usize>, all: bool) {
+        while let Some(&(t, _)) = self.waiting_pings.front() {
+            let dr = &self.slam.dead_reckoning;
+            let newest = dr.newest_sample().into_iter().chain(self.waiting_pings.back().map(|p| p.0));
+            let waited = newest.fold(f64::NEG_INFINITY, f64::max) > t + PING_WAIT_S;
+            if !(all || dr.covers(t) || waited || self.waiting_pings.len() > MAX_WAITING_PINGS) {
+                break;
+            }
+            let Some((t, img)) = self.waiting_pings.pop_front() else { break };
+            self.take_overhead_outcomes(t);
+            if let Some(k) = self.slam.add_ping(t, &img) {
+                self.query_overhead(k);
+                made.push(k);
+            }
+        }
+    }
+
     /// VISION_SPEED_ESTIMATE (NED velocity, the DVL extension's other mode), held over the time
     /// since the last one.
     fn speed_estimate(&mut self, t: f64, ned: [f64; 2]) {
@@ -383,7 +413,8 @@ impl Feeder {
 
     /// The SLAM's time of something arriving at `arrival_s` (the companion's clock).
     pub fn time_at(&mut self, arrival_s: f64) -> f64 {
-        self.clock.at(arrival_s)
+        self.latest_time = self.latest_time.max(self.clock.at(arrival_s));
+        self.latest_time
     }
 
     /// Sonar pings decoded so far.
@@ -392,7 +423,8 @@ impl Feeder {
     }
 
     /// Ends the run: the warnings a person should read, and everything produced.
-    pub fn finish(self, mut warnings: Vec<String>) -> OfflineRun {
+    pub fn finish(mut self, mut warnings: Vec<String>) -> OfflineRun {
+        self.release_pings(&mut Vec::new(), true);
         if self.pings == 0 {
             warnings.push("the recording holds no sonar pings: the result is dead reckoning only".into());
         }
