@@ -4,9 +4,13 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use oislam::companion::config::CompanionConfig;
+use oislam::companion::replay::Aided;
+use oislam::companion::view::LiveView;
+use oislam::companion::web;
 use oislam::eval::metrics::{Trajectory, evaluate, evaluate_laps};
 use oislam::eval::pictures::{Track, overlay_picture, ping_fan_picture, ping_polar_picture, save_png, world_picture};
 use oislam::geometry::Point2;
+use oislam::overhead::tiles::MapTiles;
 use oislam::overhead::{MapConfig, OverheadConfig, OverheadMap, OverheadSource, RegistrationKind};
 use oislam::record::import::{import_mavlink_raw, import_oculus_dump, import_tlog};
 use oislam::record::{RecordReader, RecordWriter, Stream};
@@ -133,6 +137,12 @@ enum Command {
         config: PathBuf,
         #[arg(long, default_value = "out/run")]
         out: PathBuf,
+        /// Serve the pilot's web page here (overrides [http] listen; on by default).
+        #[arg(long, conflicts_with = "no_http")]
+        http: Option<String>,
+        /// No web page.
+        #[arg(long)]
+        no_http: bool,
         /// Log level: error, warn, info, debug, trace.
         #[arg(long, default_value = "info")]
         log: tracing::Level,
@@ -154,6 +164,13 @@ enum Command {
         config: Option<PathBuf>,
         #[arg(long, default_value = "out/replay")]
         out: PathBuf,
+        /// Serve the pilot's web page over the replay here (e.g. 127.0.0.1:8095); the replay
+        /// then keeps --speed and the page stays up after it until Ctrl-C.
+        #[arg(long)]
+        http: Option<String>,
+        /// Times real time, with --http (as fast as the CPU allows without it).
+        #[arg(long, default_value_t = 1.0, requires = "http")]
+        speed: f64,
     },
     /// The paper's metrics of a TUM trajectory against ground truth.
     Eval { estimate: PathBuf, ground_truth: PathBuf },
@@ -284,14 +301,16 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Import { source } => import(source),
-        Command::Run { config, out, log } => run_companion(&config, &out, log),
-        Command::Replay { recording, sonar_dump, sonar_rate_hz, config, out } => {
+        Command::Run { config, out, log, http, no_http } => run_companion(&config, &out, log, http, no_http),
+        Command::Replay { recording, sonar_dump, sonar_rate_hz, config, out, http, speed } => {
             anyhow::ensure!(
                 sonar_rate_hz > 0.0 && sonar_rate_hz <= 100.0,
                 "--sonar-rate-hz {sonar_rate_hz} must be in (0, 100]"
             );
+            anyhow::ensure!(speed > 0.0 && speed.is_finite(), "--speed {speed} must be above 0");
             let interval_ns = (1e9 / sonar_rate_hz) as u64;
-            replay(&recording, sonar_dump.as_deref(), interval_ns, config.as_deref(), &out)
+            let page = http.map(|addr| (addr, speed));
+            replay(&recording, sonar_dump.as_deref(), interval_ns, config.as_deref(), &out, page)
         }
         Command::Map { command: MapCommand::Check { file, preview } } => map_check(&file, preview),
         Command::Config { command: ConfigCommand::Check { file } } => {
@@ -522,7 +541,7 @@ fn import(source: ImportSource) -> Result<()> {
     Ok(())
 }
 
-fn run_companion(config: &Path, out: &Path, level: tracing::Level) -> Result<()> {
+fn run_companion(config: &Path, out: &Path, level: tracing::Level, http: Option<String>, no_http: bool) -> Result<()> {
     use std::io::IsTerminal;
     tracing_subscriber::fmt()
         .with_max_level(level)
@@ -530,7 +549,13 @@ fn run_companion(config: &Path, out: &Path, level: tracing::Level) -> Result<()>
         .with_ansi(std::io::stderr().is_terminal())
         .with_target(false)
         .init();
-    let config = CompanionConfig::load(config)?;
+    let mut config = CompanionConfig::load(config)?;
+    if let Some(addr) = http {
+        (config.http.enabled, config.http.listen) = (true, addr);
+    }
+    if no_http {
+        config.http.enabled = false;
+    }
     let summary = oislam::companion::runtime::run(config.clone(), None)?;
     let rep = report(&summary.run, summary.recording.as_deref().unwrap_or(Path::new("-")), 0.0);
     write_outputs(&summary.run, &config.effective_slam(), &rep, out)
@@ -581,24 +606,36 @@ fn replay(
     sonar_interval_ns: u64,
     config: Option<&Path>,
     out: &Path,
+    page: Option<(String, f64)>,
 ) -> Result<()> {
     let config = match config {
         Some(p) => CompanionConfig::load(p)?,
         None => CompanionConfig::default(),
     };
     let size = std::fs::metadata(recording).with_context(|| format!("reading {}", recording.display()))?.len();
+    let aided = Aided::load(config.clone()).context("the configured map")?;
+    let web = page.map(|(addr, speed)| WebView::start(&addr, &aided, speed)).transpose()?;
     let bar = ProgressBar::new(size.max(1)).with_style(
         ProgressStyle::with_template("replay {bar:40} {percent:>3}% {elapsed_precise} eta {eta}")
             .expect("valid template"),
     );
+    if web.is_some() {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
     let start = std::time::Instant::now();
+    let mut paced = web;
     let r = oislam::companion::replay::replay_file(
         recording,
         sonar_dump,
         sonar_interval_ns,
-        config.clone(),
+        aided,
         Box::new(WallClock(start)),
-        |off| bar.set_position(off),
+        |p| {
+            bar.set_position(p.offset);
+            if let Some(w) = paced.as_mut() {
+                w.keep_pace(&p);
+            }
+        },
     )?;
     bar.finish_and_clear();
     let wall = start.elapsed().as_secs_f64();
@@ -631,7 +668,76 @@ fn replay(
         "wrote keyframes.tum, dead_reckoning.tum, map.csv, graph.g2o, config.toml, report.json, estimates.csv, notices.log in {}",
         out.display()
     );
+    if let Some(w) = paced {
+        w.linger();
+    }
     Ok(())
+}
+
+/// The pilot's page over a replay: its server on a runtime of its own, the replay held to
+/// `speed` times the recording's pace, a snapshot every half second of record time.
+struct WebView {
+    runtime: tokio::runtime::Runtime,
+    views: tokio::sync::watch::Sender<std::sync::Arc<LiveView>>,
+    speed: f64,
+    start: Option<(u64, std::time::Instant)>,
+    last_view: Option<u64>,
+    last_core: Option<std::sync::Arc<LiveView>>,
+}
+
+impl WebView {
+    fn start(addr: &str, aided: &Aided, speed: f64) -> Result<Self> {
+        let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
+        let listener = runtime.block_on(web::bind(addr))?;
+        let tiles = match (&aided.overhead, &aided.config.map) {
+            (Some(s), Some(m)) => {
+                let (tiles, why) = MapTiles::new(s.map.clone(), m);
+                if let Some(why) = why {
+                    eprintln!("warning: web view: {why}");
+                }
+                Some(std::sync::Arc::new(tiles))
+            }
+            _ => None,
+        };
+        let root = web::web_root(aided.config.http.web_root.as_deref());
+        if root.is_none() {
+            eprintln!("warning: the page's files (web/) were not found: only /state and /events answer");
+        }
+        let (views, view) = tokio::sync::watch::channel(std::sync::Arc::new(LiveView::default()));
+        println!("web view on http://{}/ at {speed}x", listener.local_addr()?);
+        let stopped = async {
+            let _ = tokio::signal::ctrl_c().await;
+        };
+        runtime.spawn(web::serve(listener, view, tiles, root, stopped));
+        Ok(Self { runtime, views, speed, start: None, last_view: None, last_core: None })
+    }
+
+    /// Sleeps until the wall clock has caught up with the record at `speed`; publishes a
+    /// snapshot every half second of record time.
+    fn keep_pace(&mut self, p: &oislam::companion::replay::ReplayProgress<'_>) {
+        let (t0, wall0) = *self.start.get_or_insert((p.t_ns, std::time::Instant::now()));
+        let due = std::time::Duration::from_secs_f64(p.t_ns.saturating_sub(t0) as f64 * 1e-9 / self.speed);
+        if let Some(ahead) = due.checked_sub(wall0.elapsed()) {
+            std::thread::sleep(ahead);
+        }
+        if self.last_view.is_none_or(|l| p.t_ns.saturating_sub(l) as f64 * 1e-9 >= web::VIEW_INTERVAL_S) {
+            self.last_view = Some(p.t_ns);
+            let view = std::sync::Arc::new(p.core.view());
+            self.last_core = Some(view.clone());
+            self.views.send_replace(view);
+        }
+    }
+
+    /// The replay is over: the page keeps its last state until Ctrl-C.
+    fn linger(self) {
+        if let Some(v) = self.last_core {
+            self.views.send_replace(v);
+        }
+        println!("replay done; the page stays up until Ctrl-C");
+        self.runtime.block_on(async {
+            let _ = tokio::signal::ctrl_c().await;
+        });
+    }
 }
 
 fn load_slam_config(path: Option<&Path>) -> Result<SlamConfig> {

@@ -208,7 +208,7 @@ fn a_companion_killed_with_sigkill_leaves_a_recording_that_replays() {
         &recording,
         None,
         200_000_000,
-        CompanionConfig::default(),
+        oislam::companion::replay::Aided::load(CompanionConfig::default()).unwrap(),
         Box::new(oislam::slam::driver::NoClock),
         |_| {},
     )

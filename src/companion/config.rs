@@ -189,6 +189,8 @@ pub struct CompanionConfig {
     pub map: Option<MapConfig>,
     pub output: OutputConfig,
     pub recorder: RecorderConfig,
+    /// The pilot's web page (`oislam run --http` overrides the address).
+    pub http: super::web::HttpConfig,
     pub slam: SlamConfig,
 }
 
@@ -240,6 +242,11 @@ impl CompanionConfig {
         if let Err(e) = super::link::Endpoint::parse(&a.connection) {
             p.push(format!("autopilot.connection: {e}"));
         }
+        need(
+            &mut p,
+            !self.http.enabled || self.http.listen.parse::<std::net::SocketAddr>().is_ok(),
+            format!("http.listen: {:?} is not an address and port (e.g. 0.0.0.0:8095)", self.http.listen),
+        );
         need(
             &mut p,
             a.system_id != 255,

@@ -6,6 +6,7 @@
 use super::config::{CompanionConfig, OutputMessage};
 use super::estimate::{Candidate, EstimateStats, EstimateStream};
 use super::session::{AutopilotSession, Notice};
+use super::view::{self, EkfView, LiveView, OiFactorView, SonarView, StatusView, Track};
 use crate::autopilot::MavlinkEncoder;
 use crate::autopilot::output::PositionEstimate;
 use crate::geometry::{Mat3, Point2, Pose2, Tangent};
@@ -25,6 +26,8 @@ pub const TICK_S: f64 = 0.02;
 const PING_GUARD_S: f64 = 0.03;
 /// Not two estimates closer than EKF3's 20 ms ExtNav interval.
 const MIN_ESTIMATE_INTERVAL_S: f64 = 0.02;
+/// The web view's estimate rate is over this much of the latest estimates.
+const ESTIMATE_RATE_WINDOW_S: f64 = 10.0;
 
 /// What one step produced.
 #[derive(Debug, Default)]
@@ -61,6 +64,11 @@ pub struct Companion {
     dvl_degraded: bool,
     last_estimate: Option<f64>,
     now: f64,
+    /// What the web view shows of the estimates: their track and their recent times.
+    track: Track,
+    recent_estimates: std::collections::VecDeque<f64>,
+    /// The latest EKF_STATUS_REPORT: when, its flags, its horizontal position variance.
+    ekf: Option<(f64, mav::EkfStatusFlags, f32)>,
 }
 
 impl Companion {
@@ -90,6 +98,9 @@ impl Companion {
             dvl_degraded: false,
             last_estimate: None,
             now: 0.0,
+            track: Track::default(),
+            recent_estimates: Default::default(),
+            ekf: None,
             config,
         }
     }
@@ -200,6 +211,7 @@ impl Companion {
             self.depth = Some(((p as f64 * 100.0 - a.surface_pressure_pa) / (a.water_density * 9.80665)).max(0.0));
         }
         match message {
+            mav::MavMessage::EKF_STATUS_REPORT(m) => self.ekf = Some((t, m.flags, m.pos_horiz_variance)),
             mav::MavMessage::ATTITUDE(m) if m.roll.is_finite() && m.pitch.is_finite() => {
                 self.attitude = (m.roll as f64, m.pitch as f64)
             }
@@ -297,8 +309,80 @@ impl Companion {
         let e = self.estimates.next(candidate);
         if e.is_some() {
             self.last_estimate = Some(t);
+            self.track.push(t, pose.translation());
+            self.recent_estimates.push_back(t);
+            while self.recent_estimates.front().is_some_and(|&f| f < t - ESTIMATE_RATE_WINDOW_S) {
+                self.recent_estimates.pop_front();
+            }
         }
         e
+    }
+
+    /// A whole snapshot for the web view.
+    pub fn view(&self) -> LiveView {
+        let slam = &self.feeder.slam;
+        let keyframe_poses = (0..slam.keyframes.len()).map(|k| slam.values.at(k));
+        let p = &slam.config().projection;
+        let mount = Pose2::new(p.sonar_x_m, p.sonar_y_m, p.sonar_yaw_deg.to_radians());
+        let fan = slam.keyframes.last().map_or_else(Vec::new, |kf| {
+            view::fan_polygon(slam.values.at(slam.keyframes.len() - 1).compose(&mount), &kf.fan)
+        });
+        let (outcomes, stats) = self.feeder.overhead();
+        let accepted: std::collections::BTreeSet<usize> = slam.global.accepted.iter().map(|m| m.key).collect();
+        let oi_factors = outcomes
+            .iter()
+            .filter_map(|o| o.result.as_ref().ok())
+            .map(|f| OiFactorView {
+                key: f.measurement.key,
+                at: view::map_point(f.measurement.pose.translation()),
+                accepted: accepted.contains(&f.measurement.key),
+            })
+            .collect();
+        let ts = self.feeder.time_of(self.now);
+        let vehicle = slam.estimate_at(ts).map(|v| {
+            let [n, e] = view::map_point(v.translation());
+            [n, e, v.yaw.to_degrees() as f32]
+        });
+        let window = match (self.recent_estimates.front(), self.recent_estimates.back()) {
+            (Some(a), Some(b)) if b > a => b - a,
+            _ => 0.0,
+        };
+        LiveView {
+            t_s: self.now,
+            track: self.track.points().to_vec(),
+            keyframes: keyframe_poses.clone().map(|k| view::map_point(k.translation())).collect(),
+            vehicle,
+            map_points: view::map_points(keyframe_poses.zip(slam.keyframes.iter().map(|k| k.points.as_slice()))),
+            fan,
+            oi_factors: view::newest_oi(oi_factors),
+            status: StatusView {
+                estimates_sent: self.estimates.stats.sent,
+                estimate_rate_hz: if window > 0.0 { (self.recent_estimates.len() - 1) as f64 / window } else { 0.0 },
+                resets: self.estimates.stats.resets,
+                autopilot: self.session.autopilot_alive(self.now),
+                ekf: self.ekf.map(|(t, flags, variance)| EkfView {
+                    horizontal_position: flags.contains(mav::EkfStatusFlags::EKF_POS_HORIZ_ABS),
+                    position_variance: variance,
+                    age_s: self.now - t,
+                }),
+                sonar: SonarView {
+                    pinging: self.sonar.pinging,
+                    ping_rate_hz: self.sonar.ping_interval.filter(|&i| i > 0.0).map(|i| 1.0 / i),
+                    temperature_state: self.sonar.temperature_state,
+                    transmit_failure: self.sonar.transmit_failure,
+                },
+                dvl: match self.last_dvl {
+                    None => "none yet",
+                    Some(_) if self.dvl_degraded => "silent",
+                    Some(_) => "ok",
+                },
+                keyframes: slam.keyframes.len(),
+                oi_registered: stats.map_or(0, |s| s.registered),
+                oi_rejected: stats.map_or(0, |s| s.rejected.values().sum()),
+                oi_accepted: slam.global.stats.accepted,
+            },
+            notices: self.session.told.iter().cloned().collect(),
+        }
     }
 
     pub fn estimate_stats(&self) -> EstimateStats {

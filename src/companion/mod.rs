@@ -11,3 +11,5 @@ pub mod replay;
 pub mod runtime;
 pub mod session;
 pub mod sonar_client;
+pub mod view;
+pub mod web;

@@ -88,19 +88,14 @@ pub fn replay_file(
     path: &Path,
     sonar_dump: Option<&Path>,
     sonar_interval_ns: u64,
-    config: CompanionConfig,
+    config: Aided,
     clock: Box<dyn StageClock>,
-    progress: impl FnMut(u64),
+    progress: impl FnMut(ReplayProgress<'_>),
 ) -> Result<Replay, RecordError> {
     let open = |p: &Path| {
         File::open(p).map(BufReader::new).map_err(|source| RecordError::Io { path: p.display().to_string(), source })
     };
     let kind = detect(path)?;
-    let overhead = config.effective_slam().overhead;
-    let source = config.map.as_ref().map(|m| OverheadSource::load(m, &overhead)).transpose().map_err(|e| {
-        RecordError::Unreadable { path: path.display().to_string(), reason: format!("the configured map: {e}") }
-    })?;
-    let config = Aided { config, overhead: source.flatten() };
     match (kind, sonar_dump) {
         (SourceKind::Recording, None) => {
             let mut reader = RecordReader::open(path)?;
@@ -151,12 +146,30 @@ pub struct Aided {
     pub overhead: Option<OverheadSource>,
 }
 
+impl Aided {
+    /// Loads the configured map and registration, if any.
+    pub fn load(config: CompanionConfig) -> Result<Self, crate::overhead::OverheadError> {
+        let overhead = config.effective_slam().overhead;
+        let source = config.map.as_ref().map(|m| OverheadSource::load(m, &overhead)).transpose()?.flatten();
+        Ok(Self { config, overhead: source })
+    }
+}
+
+/// Where a replay is, after each record: for a progress bar, for pacing, for a live view.
+pub struct ReplayProgress<'a> {
+    /// Bytes of the source read.
+    pub offset: u64,
+    /// The record's time stamp (companion nanoseconds).
+    pub t_ns: u64,
+    pub core: &'a Companion,
+}
+
 /// Records in time order through the core, ticking every 20 ms of their time.
 pub fn replay_records(
     records: impl Iterator<Item = Result<Imported, RecordError>>,
     aided: Aided,
     clock: Box<dyn StageClock>,
-    mut progress: impl FnMut(u64),
+    mut progress: impl FnMut(ReplayProgress<'_>),
 ) -> Replay {
     let mut core = Companion::new(aided.config, clock);
     core.session.replaying = true;
@@ -187,7 +200,7 @@ pub fn replay_records(
         sent += step.to_autopilot.len() as u64;
         estimates.extend(step.estimate);
         notices.extend(core.take_notices().into_iter().map(|n| n.text));
-        progress(r.offset);
+        progress(ReplayProgress { offset: r.offset, t_ns: r.t_ns, core: &core });
     }
     notices.push(core.session.stream_rates());
     let estimate_stats = core.estimate_stats();

@@ -8,8 +8,11 @@ use super::core::{Companion, Step};
 use super::link::{Endpoint, run_autopilot_link};
 use super::session::Notice;
 use super::sonar_client::run_sonar_client;
+use super::view::LiveView;
+use super::web;
 use crate::autopilot::output::PositionEstimate;
 use crate::overhead::OverheadSource;
+use crate::overhead::tiles::MapTiles;
 use crate::record::{Recorder, Stream};
 use crate::slam::driver::StageClock;
 use crate::slam::offline::OfflineRun;
@@ -81,8 +84,19 @@ pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Resu
         .enable_all()
         .build()
         .map_err(RuntimeError::Start)?;
+    let tiles = match (&source, &config.map) {
+        (Some(s), Some(m)) => {
+            let (tiles, why) = MapTiles::new(s.map.clone(), m);
+            if let Some(why) = why {
+                tracing::warn!("web view: {why}");
+            }
+            Some(Arc::new(tiles))
+        }
+        _ => None,
+    };
     let clock = Clock::start();
     let (to_core, from_io) = mpsc::channel::<Input>(4096);
+    let (views, view) = watch::channel(Arc::new(LiveView::default()));
     let (to_link, from_core) = mpsc::channel::<Vec<u8>>(256);
     let (shutdown_tx, shutdown) = watch::channel(false);
 
@@ -91,7 +105,7 @@ pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Resu
         let clock = clock.clone();
         std::thread::Builder::new()
             .name("oislam-core".into())
-            .spawn(move || core_loop(config, source, clock, from_io, to_link))
+            .spawn(move || core_loop(config, source, clock, from_io, to_link, views))
             .map_err(RuntimeError::Start)?
     };
     rt.block_on(async {
@@ -113,11 +127,37 @@ pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Resu
             })
         };
         drop(to_core);
+        let web = if config.http.enabled {
+            match web::bind(&config.http.listen).await {
+                Ok(listener) => {
+                    let root = web::web_root(config.http.web_root.as_deref());
+                    match (listener.local_addr(), &root) {
+                        (Ok(a), Some(_)) => tracing::info!("web view on http://{a}/"),
+                        (Ok(a), None) => tracing::warn!("web view on http://{a}/ without its page (web/ not found)"),
+                        _ => {}
+                    }
+                    let mut stop = shutdown.clone();
+                    let stopped = async move {
+                        let _ = stop.wait_for(|s| *s).await;
+                    };
+                    Some(tokio::spawn(web::serve(listener, view, tiles, root, stopped)))
+                }
+                Err(e) => {
+                    tracing::warn!("{e}; going on without it");
+                    None
+                }
+            }
+        } else {
+            None
+        };
         wait_for_stop(stop).await;
         tracing::info!("stopping");
         let _ = shutdown_tx.send(true);
         for task in [link, sonar, ticker] {
             let _ = tokio::time::timeout(Duration::from_secs(2), task).await;
+        }
+        if let Some(web) = web {
+            let _ = tokio::time::timeout(Duration::from_secs(2), web).await;
         }
     });
     // Tasks still blocked (a serial read) are dropped with the runtime; the core then sees the
@@ -198,6 +238,7 @@ fn core_loop(
     clock: Clock,
     mut from_io: mpsc::Receiver<Input>,
     to_link: mpsc::Sender<Vec<u8>>,
+    views: watch::Sender<Arc<LiveView>>,
 ) -> RunSummary {
     let (mut recorder, recording, mut recording_failure) = start_recorder(&config);
     let mut companion = Companion::new(config, Box::new(clock.clone()));
@@ -210,6 +251,7 @@ fn core_loop(
     let mut estimates = Vec::new();
     let mut dropped = 0u64;
     let mut last_t = 0;
+    let mut last_view: Option<u64> = None;
     while let Some(input) = from_io.blocking_recv() {
         let step: Step = match input {
             Input::Record { stream, t_ns, bytes } => {
@@ -239,6 +281,10 @@ fn core_loop(
         estimates.extend(step.estimate);
         for n in companion.take_notices() {
             log(&n);
+        }
+        if last_view.is_none_or(|l| last_t.saturating_sub(l) as f64 * 1e-9 >= web::VIEW_INTERVAL_S) {
+            last_view = Some(last_t);
+            views.send_replace(Arc::new(companion.view()));
         }
     }
     if let Some(r) = recorder.take()

@@ -22,6 +22,8 @@ const ORIGIN_QUERY_S: f64 = 2.0;
 const ORIGIN_RETRY_S: f64 = 3.0;
 /// STATUSTEXT: at most one a second; the same text not again within this long.
 const STATUS_REPEAT_S: f64 = 10.0;
+/// The operator's newest notices kept for the web view.
+const TOLD_KEPT: usize = 20;
 
 /// Something the operator or the log should hear about.
 #[derive(Debug, Clone, PartialEq)]
@@ -132,6 +134,8 @@ pub struct AutopilotSession {
     last_status: Option<f64>,
     recent_texts: VecDeque<(f64, String)>,
     pub notices: Vec<Notice>,
+    /// What the operator was told last, oldest first.
+    pub told: VecDeque<String>,
 }
 
 fn pressure_message(instance: u8) -> (u32, &'static str) {
@@ -196,6 +200,7 @@ impl AutopilotSession {
             last_status: None,
             recent_texts: VecDeque::new(),
             notices: Vec::new(),
+            told: VecDeque::new(),
         }
     }
 
@@ -232,6 +237,10 @@ impl AutopilotSession {
     pub fn say(&mut self, notice: Notice) {
         if notice.to_operator {
             self.operator.push_back(notice.clone());
+            self.told.push_back(notice.text.clone());
+            if self.told.len() > TOLD_KEPT {
+                self.told.pop_front();
+            }
         }
         self.notices.push(notice);
     }
@@ -447,6 +456,16 @@ impl AutopilotSession {
                 self.origin = OriginState::Queried(t);
             }
             OriginState::Queried(at) if t - at >= ORIGIN_QUERY_S => match self.map_origin {
+                // A recording cannot answer: the origin we would set is taken as set.
+                Some(g) if self.replaying => {
+                    let deg = |v: f64| (v * 1e7).round() * 1e-7;
+                    let (latitude_deg, longitude_deg) = (deg(g.latitude_deg), deg(g.longitude_deg));
+                    self.origin =
+                        OriginState::Known(EkfOrigin { latitude_deg, longitude_deg, altitude_m: 0.0, ours: true });
+                    self.say(Notice::info(format!(
+                        "oislam: EKF origin {latitude_deg:.7} {longitude_deg:.7} (set from map; a replay takes it as set)"
+                    )));
+                }
                 Some(g) => {
                     out.push(self.set_origin(&g, ap.system_id, t));
                     self.origin = OriginState::Setting(t);

@@ -88,14 +88,17 @@ fn with_structure(map: OverheadMap, path: &Path) -> Result<OverheadMap, MapError
     Ok(map)
 }
 
-fn is_tiff(path: &Path) -> bool {
+pub(crate) fn is_tiff(path: &Path) -> bool {
     path.extension()
         .and_then(|e| e.to_str())
         .is_some_and(|e| e.eq_ignore_ascii_case("tif") || e.eq_ignore_ascii_case("tiff"))
 }
 
 /// Size and georeference of a raster of either format.
-fn raster_georeference(path: &Path, georef: &Georeference) -> Result<(usize, usize, PixelTransform), MapError> {
+pub(crate) fn raster_georeference(
+    path: &Path,
+    georef: &Georeference,
+) -> Result<(usize, usize, PixelTransform), MapError> {
     if is_tiff(path) {
         let t = GeoTiff::open(path, georef)?;
         return Ok((t.width, t.height, t.transform));

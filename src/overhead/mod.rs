@@ -11,6 +11,7 @@ pub mod map;
 pub mod network;
 pub mod outlines;
 pub mod registration;
+pub mod tiles;
 
 pub use aiding::{
     OverheadAiding, OverheadConfig, OverheadError, OverheadFactor, OverheadOutcome, OverheadQuery, OverheadSource,

@@ -417,6 +417,16 @@ impl Feeder {
         self.latest_time
     }
 
+    /// The SLAM's time of `arrival_s`, for a look at the state (the estimates' clock stays).
+    pub fn time_of(&self, arrival_s: f64) -> f64 {
+        self.clock.at(arrival_s).max(self.latest_time)
+    }
+
+    /// The overhead-image registrations taken into the graph so far, and their counts.
+    pub fn overhead(&self) -> (&[OverheadOutcome], Option<&OverheadStats>) {
+        (&self.overhead_outcomes, self.overhead.as_ref().map(|(_, s)| s))
+    }
+
     /// Sonar pings decoded so far.
     pub fn pings(&self) -> u64 {
         self.pings
