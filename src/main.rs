@@ -613,6 +613,9 @@ fn replay(
         None => CompanionConfig::default(),
     };
     let size = std::fs::metadata(recording).with_context(|| format!("reading {}", recording.display()))?.len();
+    if let (Some(_), (_, Some(note))) = (&config.map, config.effective_slam().overhead.effective()) {
+        eprintln!("note: {note}");
+    }
     let aided = Aided::load(config.clone()).context("the configured map")?;
     let web = page.map(|(addr, speed)| WebView::start(&addr, &aided, speed)).transpose()?;
     let bar = ProgressBar::new(size.max(1)).with_style(
@@ -775,7 +778,12 @@ fn load_map(path: &Path) -> Result<LoadedMap> {
 /// (the baseline).
 fn map_aiding(map: &LoadedMap, overhead: Option<&OverheadConfig>) -> Result<MapAiding> {
     let source = match overhead {
-        Some(c) => Some(OverheadSource { map: map.mask.clone(), registration: c.registration()? }),
+        Some(c) => {
+            if let (_, Some(note)) = c.effective() {
+                eprintln!("note: {note}");
+            }
+            Some(OverheadSource { map: map.mask.clone(), registration: c.registration()? })
+        }
         None => None,
     };
     Ok(MapAiding {

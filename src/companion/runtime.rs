@@ -78,6 +78,9 @@ pub struct RunSummary {
 pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Result<RunSummary, RuntimeError> {
     let endpoint = Endpoint::parse(&config.autopilot.connection).map_err(RuntimeError::Endpoint)?;
     let overhead = config.effective_slam().overhead;
+    if let (Some(_), (_, Some(note))) = (&config.map, overhead.effective()) {
+        tracing::warn!("{note}");
+    }
     let source = config.map.as_ref().map(|m| OverheadSource::load(m, &overhead)).transpose()?.flatten();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

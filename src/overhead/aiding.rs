@@ -35,10 +35,29 @@ pub struct OverheadConfig {
     pub network: NetworkConfig,
 }
 
+/// Whether ONNX Runtime ships a Linux library for this build's target (the `onnxruntime`
+/// wheel: x86-64 and 64-bit ARM, not 32-bit ARM).
+pub const ONNXRUNTIME_ON_TARGET: bool = cfg!(any(target_arch = "x86_64", target_arch = "aarch64"));
+
 impl OverheadConfig {
-    /// The configured registration, its network loaded (the error says what is missing).
+    /// The registration that runs: the configured one, but the direct registration where the
+    /// target has no ONNX Runtime (with what to tell the user).
+    pub fn effective(&self) -> (RegistrationKind, Option<String>) {
+        match self.registration {
+            RegistrationKind::Network if !ONNXRUNTIME_ON_TARGET => (
+                RegistrationKind::Direct,
+                Some(format!(
+                    "ONNX Runtime has no library for {}: the sonar points are registered directly, without the network",
+                    std::env::consts::ARCH
+                )),
+            ),
+            kind => (kind, None),
+        }
+    }
+
+    /// The registration that runs, its network loaded (the error says what is missing).
     pub fn registration(&self) -> Result<Arc<dyn OverheadRegistration>, NetworkError> {
-        Ok(match self.registration {
+        Ok(match self.effective().0 {
             RegistrationKind::Network => Arc::new(NetworkRegistration::load(&self.network, self.alignment)?),
             RegistrationKind::Direct => Arc::new(DirectRegistration::new(self.alignment)),
         })
