@@ -2,8 +2,9 @@
 //! ArduPilot autopilot type, the sensor streams at ArduSub-like default rates and at the rates
 //! a client asks for with MAV_CMD_SET_MESSAGE_INTERVAL, the DVL's VISION_POSITION_DELTA as the
 //! BlueOS extension posts it, the parameter protocol over a parameter file, the EKF origin
-//! (once per boot), TIMESYNC, and the checks EKF3 applies to VISION_POSITION_ESTIMATE and
-//! ODOMETRY. Every accepted estimate is kept with the truth at its arrival.
+//! (once per boot), TIMESYNC, the checks EKF3 applies to VISION_POSITION_ESTIMATE and
+//! ODOMETRY, and EKF_STATUS_REPORT saying whether it holds a position from them. Every accepted
+//! estimate is kept with the truth at its arrival.
 
 use oislam::autopilot::intake::MavlinkFramer;
 use oislam::autopilot::{MavlinkEncoder, TelemetrySample};
@@ -21,6 +22,7 @@ fn default_rate_hz(message_id: u32) -> f64 {
         30 => 10.0,       // ATTITUDE (EXTRA1)
         116 | 137 => 2.0, // SCALED_IMU2, SCALED_PRESSURE2 (RAW_SENS)
         2 => 1.0,         // SYSTEM_TIME
+        193 => 1.0,       // EKF_STATUS_REPORT (EXTRA3)
         _ => 0.0,
     }
 }
@@ -177,6 +179,7 @@ impl AutopilotEmulator {
                 target_component: 0,
             }));
         }
+        self.ekf_status(sim_t);
         for sample in samples {
             match message_id_of(sample) {
                 Some(id) => {
@@ -196,6 +199,33 @@ impl AutopilotEmulator {
                 None => {}
             }
         }
+    }
+
+    /// EKF_STATUS_REPORT at its stream's rate: attitude, velocity and depth always (AHRS, DVL,
+    /// barometer); a horizontal position, relative and absolute, while external navigation is
+    /// fresh (an accepted estimate within the last second, after the origin). The emulator has
+    /// no filter: the variance fields (ArduPilot's innovation test ratios) are sent as 0.
+    fn ekf_status(&mut self, sim_t: f64) {
+        const EKF_STATUS_REPORT: u32 = 193;
+        let interval = *self.intervals.entry(EKF_STATUS_REPORT).or_insert(1.0 / default_rate_hz(EKF_STATUS_REPORT));
+        if interval <= 0.0 || self.last_sent.get(&EKF_STATUS_REPORT).is_some_and(|&l| sim_t - l < interval - 1e-6) {
+            return;
+        }
+        self.last_sent.insert(EKF_STATUS_REPORT, sim_t);
+        use mav::EkfStatusFlags as F;
+        let mut flags = F::EKF_ATTITUDE | F::EKF_VELOCITY_HORIZ | F::EKF_VELOCITY_VERT | F::EKF_POS_VERT_ABS;
+        if self.origin.is_some() && self.received.last().is_some_and(|r| sim_t - r.sim_s < 1.0) {
+            flags |= F::EKF_POS_HORIZ_REL | F::EKF_POS_HORIZ_ABS;
+        }
+        self.send(&mav::MavMessage::EKF_STATUS_REPORT(mav::EKF_STATUS_REPORT_DATA {
+            velocity_variance: 0.0,
+            pos_horiz_variance: 0.0,
+            pos_vert_variance: 0.0,
+            compass_variance: 0.0,
+            terrain_alt_variance: 0.0,
+            flags,
+            airspeed_variance: 0.0,
+        }));
     }
 
     /// Bytes from the companion.

@@ -1,5 +1,5 @@
 //! The emulated ArduSub, message by message: parameters, stream rates, the origin once per boot,
-//! TIMESYNC, and the checks EKF3 applies to what the companion sends.
+//! TIMESYNC, the checks EKF3 applies to what the companion sends, and its EKF status.
 
 use mavlink::dialects::ardupilotmega as mav;
 use oislam::autopilot::intake::MavlinkFramer;
@@ -162,4 +162,21 @@ fn parameters_rates_origin_and_ekf_checks() {
     );
     assert_eq!(emu.received.len(), 3);
     assert!(emu.checks.companion_identity.is_none(), "no heartbeat was sent");
+
+    // EKF_STATUS_REPORT at 1 Hz: an absolute horizontal position while estimates are fresh.
+    replies(&mut emu);
+    let horizontal = |emu: &mut AutopilotEmulator, t: f64| {
+        emu.telemetry(t, &[], false);
+        let reports: Vec<_> = replies(emu)
+            .into_iter()
+            .filter_map(|m| match m {
+                mav::MavMessage::EKF_STATUS_REPORT(r) => Some(r.flags),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(reports.len(), 1, "one report at {t} s");
+        reports[0].contains(mav::EkfStatusFlags::EKF_POS_HORIZ_ABS)
+    };
+    assert!(horizontal(&mut emu, 7.0), "0.5 s after the last estimate");
+    assert!(!horizontal(&mut emu, 9.0), "2.5 s after it");
 }
