@@ -636,7 +636,7 @@ fn replay(
         |p| {
             bar.set_position(p.offset);
             if let Some(w) = paced.as_mut() {
-                w.keep_pace(&p);
+                w.keep_pace(&p, p.offset >= size);
             }
         },
     )?;
@@ -685,7 +685,6 @@ struct WebView {
     speed: f64,
     start: Option<(u64, std::time::Instant)>,
     last_view: Option<u64>,
-    last_core: Option<std::sync::Arc<LiveView>>,
 }
 
 impl WebView {
@@ -712,30 +711,25 @@ impl WebView {
             let _ = tokio::signal::ctrl_c().await;
         };
         runtime.spawn(web::serve(listener, view, tiles, root, stopped));
-        Ok(Self { runtime, views, speed, start: None, last_view: None, last_core: None })
+        Ok(Self { runtime, views, speed, start: None, last_view: None })
     }
 
     /// Sleeps until the wall clock has caught up with the record at `speed`; publishes a
-    /// snapshot every half second of record time.
-    fn keep_pace(&mut self, p: &oislam::companion::replay::ReplayProgress<'_>) {
+    /// snapshot every half second of record time, and after the `last` record.
+    fn keep_pace(&mut self, p: &oislam::companion::replay::ReplayProgress<'_>, last: bool) {
         let (t0, wall0) = *self.start.get_or_insert((p.t_ns, std::time::Instant::now()));
         let due = std::time::Duration::from_secs_f64(p.t_ns.saturating_sub(t0) as f64 * 1e-9 / self.speed);
         if let Some(ahead) = due.checked_sub(wall0.elapsed()) {
             std::thread::sleep(ahead);
         }
-        if self.last_view.is_none_or(|l| p.t_ns.saturating_sub(l) as f64 * 1e-9 >= web::VIEW_INTERVAL_S) {
+        if last || self.last_view.is_none_or(|l| p.t_ns.saturating_sub(l) as f64 * 1e-9 >= web::VIEW_INTERVAL_S) {
             self.last_view = Some(p.t_ns);
-            let view = std::sync::Arc::new(p.core.view());
-            self.last_core = Some(view.clone());
-            self.views.send_replace(view);
+            self.views.send_replace(std::sync::Arc::new(p.core.view()));
         }
     }
 
-    /// The replay is over: the page keeps its last state until Ctrl-C.
+    /// The replay is over: the page keeps its last snapshot until Ctrl-C.
     fn linger(self) {
-        if let Some(v) = self.last_core {
-            self.views.send_replace(v);
-        }
         println!("replay done; the page stays up until Ctrl-C");
         self.runtime.block_on(async {
             let _ = tokio::signal::ctrl_c().await;

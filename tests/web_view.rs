@@ -164,6 +164,10 @@ fn the_page_follows_a_replay_in_chromium() {
     }
     let state = json(&addr, "/state");
     assert!(state["status"]["keyframes"].as_u64() > early["status"]["keyframes"].as_u64(), "{state}");
+    // The last snapshot is the run's end: as many keyframes as the replay wrote.
+    let written = std::fs::read_to_string(dir.join("replay/keyframes.tum")).unwrap();
+    let written = written.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()).count();
+    assert_eq!(state["status"]["keyframes"].as_u64(), Some(written as u64), "{}", state["status"]);
     assert!(!state["track"].as_array().unwrap().is_empty() && !state["map_points"].as_array().unwrap().is_empty());
     assert!(state["status"]["oi_accepted"].as_u64().unwrap() > 0, "no OI factor on the page: {}", state["status"]);
     assert_eq!(state["fan"].as_array().unwrap().len(), 18, "{}", state["fan"]);
