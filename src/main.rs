@@ -691,16 +691,10 @@ impl WebView {
     fn start(addr: &str, aided: &Aided, speed: f64) -> Result<Self> {
         let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
         let listener = runtime.block_on(web::bind(addr))?;
-        let tiles = match (&aided.overhead, &aided.config.map) {
-            (Some(s), Some(m)) => {
-                let (tiles, why) = MapTiles::new(s.map.clone(), m);
-                if let Some(why) = why {
-                    eprintln!("warning: web view: {why}");
-                }
-                Some(std::sync::Arc::new(tiles))
-            }
-            _ => None,
-        };
+        let (tiles, why) = MapTiles::of_map(aided.overhead.as_ref().map(|s| &s.map), aided.config.map.as_ref());
+        if let Some(why) = why {
+            eprintln!("warning: web view: {why}");
+        }
         let root = web::web_root(aided.config.http.web_root.as_deref());
         if root.is_none() {
             eprintln!("warning: the page's files (web/) were not found: only /state and /events answer");

@@ -87,16 +87,7 @@ pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Resu
         .enable_all()
         .build()
         .map_err(RuntimeError::Start)?;
-    let tiles = match (&source, &config.map) {
-        (Some(s), Some(m)) => {
-            let (tiles, why) = MapTiles::new(s.map.clone(), m);
-            if let Some(why) = why {
-                tracing::warn!("web view: {why}");
-            }
-            Some(Arc::new(tiles))
-        }
-        _ => None,
-    };
+    let mask = source.as_ref().map(|s| s.map.clone());
     let clock = Clock::start();
     let (to_core, from_io) = mpsc::channel::<Input>(4096);
     let (views, view) = watch::channel(Arc::new(LiveView::default()));
@@ -133,6 +124,10 @@ pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Resu
         let web = if config.http.enabled {
             match web::bind(&config.http.listen).await {
                 Ok(listener) => {
+                    let (tiles, why) = MapTiles::of_map(mask.as_ref(), config.map.as_ref());
+                    if let Some(why) = why {
+                        tracing::warn!("web view: {why}");
+                    }
                     let root = web::web_root(config.http.web_root.as_deref());
                     match (listener.local_addr(), &root) {
                         (Ok(a), Some(_)) => tracing::info!("web view on http://{a}/"),

@@ -26,7 +26,7 @@ pub struct MapTiles {
 impl MapTiles {
     /// The mask's tiles, over the configured overhead image when it can be shown; the reason
     /// when it cannot.
-    pub fn new(mask: Arc<OverheadMap>, config: &MapConfig) -> (Self, Option<String>) {
+    fn new(mask: Arc<OverheadMap>, config: &MapConfig) -> (Self, Option<String>) {
         let photo = config.overhead_image.as_deref().map(|p| load_photo(Path::new(p), config));
         let (photo, why) = match photo {
             Some(Ok(p)) => (Some(p), None),
@@ -34,6 +34,18 @@ impl MapTiles {
             None => (None, None),
         };
         (Self { mask, photo }, why)
+    }
+
+    /// The tiles of the configured map, when its mask is loaded; with why the overhead image
+    /// cannot be shown, if it cannot.
+    pub fn of_map(mask: Option<&Arc<OverheadMap>>, config: Option<&MapConfig>) -> (Option<Arc<Self>>, Option<String>) {
+        match (mask, config) {
+            (Some(mask), Some(config)) => {
+                let (tiles, why) = Self::new(mask.clone(), config);
+                (Some(Arc::new(tiles)), why)
+            }
+            _ => (None, None),
+        }
     }
 
     /// South-west and north-east corners (north, east) of the map.
