@@ -2,6 +2,8 @@
 //! `blueos/Dockerfile`, and the image's root directory as `blueos/rootfs.sh` assembles it
 //! (here for this machine's target, with the ONNX Runtime library already installed), run.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
@@ -68,7 +70,7 @@ fn the_assembled_root_holds_the_binary_the_model_the_library_and_the_page() {
         eprintln!("SKIPPED: web/node_modules is not installed (npm ci in web/; .ci/setup does it)");
         return;
     }
-    let out = std::env::temp_dir().join(format!("oislam-rootfs-{}", std::process::id()));
+    let out = common::scratch_dir("rootfs");
     let target = format!("{}-unknown-linux-gnu", std::env::consts::ARCH);
     let status = Command::new("bash")
         .arg(root.join("blueos/rootfs.sh"))

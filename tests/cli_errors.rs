@@ -1,5 +1,7 @@
 //! The binary on bad input: a clear message and a non-zero exit, never a panic.
 
+mod common;
+
 use std::process::Command;
 
 fn oislam(args: &[&str]) -> (bool, String) {
@@ -11,7 +13,7 @@ fn oislam(args: &[&str]) -> (bool, String) {
 
 #[test]
 fn bad_arguments_and_files_give_clear_errors() {
-    let dir = std::env::temp_dir().join(format!("oislam-cli-{}", std::process::id()));
+    let dir = common::scratch_dir("cli");
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("o");
     let out = out.to_str().unwrap();

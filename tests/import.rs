@@ -40,7 +40,7 @@ fn a_tlog_imports_frame_for_frame_and_pymavlink_agrees() {
         tlog.extend(t.to_be_bytes());
         tlog.extend(f);
     }
-    let dir = std::env::temp_dir().join(format!("oislam-import-{}", std::process::id()));
+    let dir = common::scratch_dir("import");
     std::fs::create_dir_all(&dir).unwrap();
     let tlog_path = dir.join("mission.tlog");
     std::fs::write(&tlog_path, &tlog).unwrap();
@@ -106,7 +106,7 @@ fn a_real_oculus_dump_imports_as_the_sonar_stream() {
 #[test]
 fn the_real_bluerov2_tlog_imports_as_pymavlink_reads_it_and_replays_with_the_right_autopilot() {
     let Some(path) = common::shared_data("tlog/bluerov2-surface-ardusub-4.1.1.tlog") else { return };
-    let dir = std::env::temp_dir().join(format!("oislam-real-tlog-{}", std::process::id()));
+    let dir = common::scratch_dir("real-tlog");
     std::fs::create_dir_all(&dir).unwrap();
     let rec = dir.join("real.oisrec");
     let w = RecordWriter::new(std::fs::File::create(&rec).unwrap(), "real.oisrec", 0, Default::default()).unwrap();
@@ -225,7 +225,7 @@ fn a_raw_mavlink_capture_imports_every_frame_timed_from_the_autopilots_boot_cloc
     let span = (back.last().unwrap().0 - back[0].0) as f64 * 1e-9;
     assert!((200.0..300.0).contains(&span), "{span}");
     // `oislam replay` takes the capture as it is, noise at its very start included.
-    let dir = std::env::temp_dir().join(format!("oislam-raw-replay-{}", std::process::id()));
+    let dir = common::scratch_dir("raw-replay");
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("capture.bin"), &raw).unwrap();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_oislam"))

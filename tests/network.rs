@@ -3,6 +3,8 @@
 //! Rust gives what Python onnxruntime gives on the same inputs. Skipped when python3 cannot
 //! import the training stack or the ONNX Runtime library is absent.
 
+mod common;
+
 use oislam::overhead::network::{NetworkConfig, NetworkError, SyntheticImageNetwork, find_model, find_onnxruntime};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -47,7 +49,7 @@ fn a_quickly_trained_model_gives_the_same_output_in_ort_as_in_python_onnxruntime
         eprintln!("SKIPPED: {e}");
         return;
     }
-    let dir = std::env::temp_dir().join(format!("oislam-network-{}", std::process::id()));
+    let dir = common::scratch_dir("network");
     let (train, val, model) = (dir.join("train"), dir.join("val"), dir.join("model"));
     let arg = |p: &PathBuf| p.display().to_string();
     oislam(&["dataset", "--world", "train-pier", "--samples", "96", "--seed", "5", "--out", &arg(&train)]);

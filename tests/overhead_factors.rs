@@ -3,6 +3,8 @@
 //! another harbour's, one with a pier missing) they are rejected and the result is no worse than
 //! the baseline's. The baseline is the same SLAM anchored at the same perturbed initial fix.
 
+mod common;
+
 use oislam::eval::metrics::{AbsoluteMetrics, evaluate_absolute};
 use oislam::geometry::Point2;
 use oislam::overhead::registration::{AlignmentConfig, DirectRegistration, OverheadRegistration};
@@ -30,7 +32,7 @@ fn world() -> World {
 fn mission() -> &'static Mission {
     static M: OnceLock<Mission> = OnceLock::new();
     M.get_or_init(|| {
-        let dir = std::env::temp_dir().join(format!("oislam-oi-{}", std::process::id()));
+        let dir = common::scratch_dir("oi");
         let world = world();
         let trajectory = resolve_trajectory("fly-through-lr", &world, 1).unwrap();
         let config = MissionConfig { seed: 1, ..MissionConfig::default() };

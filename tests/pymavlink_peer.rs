@@ -2,6 +2,8 @@
 //! its extension fields (covariance, reset_counter) actually on the wire, and STATUSTEXT.
 //! Skipped, and says so, when python3 cannot import pymavlink.
 
+mod common;
+
 use mavlink::dialects::ardupilotmega::MavSeverity;
 use oislam::autopilot::MavlinkEncoder;
 use oislam::autopilot::output::{COMPANION_COMPID, PositionEstimate, companion_heartbeat, status_text};
@@ -32,7 +34,7 @@ fn pymavlink_decodes_heartbeat_position_estimate_and_statustext() {
     let mut bytes = enc.encode_message(me, &companion_heartbeat());
     bytes.extend(enc.encode_message(me, &estimate.message()));
     bytes.extend(enc.encode_message(me, &status_text(MavSeverity::MAV_SEVERITY_WARNING, "oislam: sonar lost")));
-    let path = std::env::temp_dir().join(format!("oislam-out-{}.bin", std::process::id()));
+    let path = common::scratch_dir("pymavlink-out").join("out.bin");
     std::fs::write(&path, &bytes).unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/decode_mavlink.py");
     let out = Command::new("python3").arg(script).arg(&path).output().unwrap();

@@ -1,5 +1,7 @@
 //! The recorder against a kill -9 mid-write and a full disk.
 
+mod common;
+
 use oislam::record::{RecordReader, Recorder, Stream};
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
@@ -25,7 +27,7 @@ fn recorder_child_process() {
 
 #[test]
 fn a_kill_9_mid_write_loses_at_most_the_last_second() {
-    let path = std::env::temp_dir().join(format!("oislam-kill-{}.oisrec", std::process::id()));
+    let path = common::scratch_dir("recorder-kill").join("kill.oisrec");
     let mut child = Command::new(std::env::current_exe().unwrap())
         .args(["--exact", "recorder_child_process", "--nocapture", "--test-threads", "1"])
         .env(CHILD, &path)

@@ -45,7 +45,7 @@ fn same(a: &Path, b: &Path, files: &[&str]) {
 
 #[test]
 fn replay_gives_what_slam_gives_and_reads_tlogs_with_sonar_dumps() {
-    let dir = std::env::temp_dir().join(format!("oislam-replay-{}", std::process::id()));
+    let dir = common::scratch_dir("replay");
     std::fs::create_dir_all(&dir).unwrap();
     let arrivals = mission();
     let rec = dir.join("mission.oisrec");
@@ -92,7 +92,7 @@ fn replay_gives_what_slam_gives_and_reads_tlogs_with_sonar_dumps() {
 
 #[test]
 fn replay_with_the_configured_map_gives_what_slam_with_the_map_gives() {
-    let dir = std::env::temp_dir().join(format!("oislam-replay-map-{}", std::process::id()));
+    let dir = common::scratch_dir("replay-map");
     std::fs::create_dir_all(&dir).unwrap();
     let arrivals = mission();
     let rec = dir.join("mission.oisrec");
@@ -129,7 +129,7 @@ fn replay_with_the_configured_map_gives_what_slam_with_the_map_gives() {
 #[test]
 fn a_replay_of_someone_elses_tlog_says_its_stream_rates_once_and_asks_for_nothing() {
     let Some(tlog) = common::shared_data("tlog/bluerov2-surface-ardusub-4.1.1.tlog") else { return };
-    let out = std::env::temp_dir().join(format!("oislam-tlog-replay-{}", std::process::id()));
+    let out = common::scratch_dir("tlog-replay");
     oislam(&["replay", tlog.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     let notices = std::fs::read_to_string(out.join("notices.log")).unwrap();
     assert!(!notices.contains("asking again"), "{notices}");

@@ -3,6 +3,8 @@
 //! and sent the configured fire, and a recorder that cannot write: the companion reports it and
 //! keeps navigating.
 
+mod common;
+
 use mavlink::dialects::ardupilotmega as mav;
 use oislam::autopilot::intake::MavlinkFramer;
 use oislam::autopilot::{MavlinkEncoder, TelemetrySample};
@@ -44,7 +46,7 @@ fn with_companion<T>(config: CompanionConfig, peer: impl FnOnce() -> T) -> (T, r
 
 fn unwritable() -> String {
     // A directory under a regular file can never be created.
-    let file = std::env::temp_dir().join(format!("oislam-not-a-dir-{}", std::process::id()));
+    let file = common::scratch_dir("not-a-dir").join("file");
     std::fs::write(&file, b"x").unwrap();
     file.join("recordings").display().to_string()
 }
@@ -112,7 +114,7 @@ fn tcpin_autopilot_and_a_sonar_found_by_its_broadcast() {
     config.sonar.data_port = sonar.local_addr().unwrap().port();
     config.sonar.status_port = status_port;
     config.sonar.range_m = 25.0;
-    let dir = std::env::temp_dir().join(format!("oislam-links-{}", std::process::id()));
+    let dir = common::scratch_dir("links");
     config.recorder.directory = dir.display().to_string();
     let ((fires, got), summary) = with_companion(config, || {
         // The sonar announces itself and its address.
@@ -175,7 +177,7 @@ fn tcpin_autopilot_and_a_sonar_found_by_its_broadcast() {
 #[test]
 fn a_companion_killed_with_sigkill_leaves_a_recording_that_replays() {
     let port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let dir = std::env::temp_dir().join(format!("oislam-kill9-{}", std::process::id()));
+    let dir = common::scratch_dir("kill9");
     std::fs::create_dir_all(&dir).unwrap();
     let config = format!(
         "[autopilot]\nconnection = \"udpin:127.0.0.1:{port}\"\n[sonar]\naddress = \"127.0.0.1\"\ndata_port = {}\nstatus_port = {}\n[recorder]\ndirectory = \"{}\"\n",

@@ -4,6 +4,8 @@
 //! SIGTERM: the companion must stop cleanly, write its last state, and leave a recording that
 //! replays. Skipped, and says so, when python3 cannot import pymavlink.
 
+mod common;
+
 use std::io::{BufRead, BufReader};
 use std::net::{TcpListener, UdpSocket};
 use std::process::{Command, Stdio};
@@ -37,7 +39,7 @@ fn against_pymavlink(transport: &str) {
         eprintln!("SKIPPED: python3 cannot import pymavlink");
         return;
     }
-    let dir = std::env::temp_dir().join(format!("oislam-peers-{transport}-{}", std::process::id()));
+    let dir = common::scratch_dir(&format!("peers-{transport}"));
     std::fs::create_dir_all(&dir).unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/autopilot_peer.py");
     let signed = transport == "signed";

@@ -1,6 +1,8 @@
 //! The simulator end to end: reproducible bytes, noise statistics, MAVLink frames a MAVLink
 //! decoder accepts, recordings that read back, and clear errors on bad input.
 
+mod common;
+
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MavlinkReader, MavlinkVersion};
 use oislam::autopilot::TelemetrySample;
@@ -179,7 +181,7 @@ fn dvl_drops_out_in_bursts_and_when_the_bottom_is_lost() {
 #[test]
 fn recordings_read_back_survive_a_cut_and_report_damage_with_offsets() {
     let arrivals = short_mission(2);
-    let dir = std::env::temp_dir().join(format!("oislam-rec-{}", std::process::id()));
+    let dir = common::scratch_dir("rec");
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("m.oisrec");
     let mut meta = serde_json::Map::new();
@@ -231,7 +233,7 @@ fn recordings_read_back_survive_a_cut_and_report_damage_with_offsets() {
 fn bad_world_files_and_unknown_names_are_clear_errors() {
     let e = resolve_world("no-such-world").unwrap_err().to_string();
     assert!(e.contains("no-such-world") && e.contains("val-marina"), "{e}");
-    let dir = std::env::temp_dir().join(format!("oislam-world-{}", std::process::id()));
+    let dir = common::scratch_dir("world");
     std::fs::create_dir_all(&dir).unwrap();
     let p = dir.join("broken.toml");
     std::fs::write(&p, "format = \"oislam-world\"\nversion = 1\nname = [\n").unwrap();

@@ -49,7 +49,7 @@ fn closed_loop(sitl: &std::path::Path, name: &str, extra: &str, drive: bool, sec
     let hil = PathBuf::from(env!("CARGO_BIN_EXE_oislam")).with_file_name("oislam-hil");
     assert!(hil.exists(), "{} not built (cargo test --workspace)", hil.display());
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let dir = std::env::temp_dir().join(format!("oislam-sitl-{name}-{}", std::process::id()));
+    let dir = common::scratch_dir(&format!("sitl-{name}"));
     std::fs::create_dir_all(&dir).unwrap();
     let home = Command::new(&hil)
         .args(["sitl-home", "--world", "val-marina", "--trajectory", "fly-through-lr", "--companion-config"])
@@ -181,7 +181,7 @@ fn every_name_of_the_4_7_file_exists_in_sitl_with_its_value() {
             (n.trim().to_string(), v.trim().parse().unwrap())
         })
         .collect();
-    let dir = std::env::temp_dir().join(format!("oislam-sitl-params-{}", std::process::id()));
+    let dir = common::scratch_dir("sitl-params");
     std::fs::create_dir_all(&dir).unwrap();
     let instance = free_instance();
     let _sitl = Reaper(

@@ -1,6 +1,8 @@
 //! SLAM stages on simulated data: ICP recovers known transforms from real synthetic pings, the
 //! whole baseline is deterministic, and bad input gives warnings and a sensible result.
 
+mod common;
+
 use oislam::autopilot::intake::{MavlinkFramer, sample_of};
 use oislam::autopilot::{MavlinkEncoder, TelemetrySample};
 use oislam::geometry::{Point2, Pose2};
@@ -80,7 +82,7 @@ fn short_mission(seed: u64) -> Vec<Arrival> {
 }
 
 fn run(arrivals: &[Arrival], name: &str) -> OfflineRun {
-    let path = std::env::temp_dir().join(format!("oislam-slam-{}-{name}.oisrec", std::process::id()));
+    let path = common::scratch_dir(&format!("slam-{name}")).join("run.oisrec");
     let mut w =
         RecordWriter::new(std::io::BufWriter::new(std::fs::File::create(&path).unwrap()), name, 0, Default::default())
             .unwrap();

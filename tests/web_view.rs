@@ -65,7 +65,7 @@ fn oislam(dir: &Path, args: &[&str]) {
 
 #[test]
 fn the_page_follows_a_replay_in_chromium() {
-    let dir = std::env::temp_dir().join(format!("oislam-web-view-{}", std::process::id()));
+    let dir = common::scratch_dir("web-view");
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("channel.toml"), CHANNEL).unwrap();
     oislam(&dir, &["sim", "--world", "val-marina", "--trajectory", "channel.toml", "--out", "sim"]);

@@ -22,6 +22,18 @@ pub fn shared_data(rel: &str) -> Option<PathBuf> {
     }
 }
 
+/// An empty directory `name` under cargo's scratch space for integration tests
+/// (`target/tmp`): emptied at the start of each run, so a failed run's files are there to look
+/// at until the next run, and runs never pile up.
+pub fn scratch_dir(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).expect("scratch directory removable");
+    }
+    std::fs::create_dir_all(&dir).expect("scratch directory creatable");
+    dir
+}
+
 /// A short run up one of val-marina's channels: about 75 s of mission, enough keyframes to
 /// compare two ways of running the same recording.
 pub fn channel_trajectory() -> Trajectory {
