@@ -213,7 +213,13 @@ fn run(cli: Cli) -> Result<()> {
             let (mav_addr, sonar_addr) = (tcp.local_addr()?, sonar.data.local_addr()?);
             if let Some(path) = &companion_config {
                 let endpoints = (mav_addr, sonar_addr, sonar_status_to);
-                let text = companion_config_text(path, &world, &trajectory, mission.seed, endpoints)?;
+                // EKF3 fuses oislam's positions and velocities, so the ATTITUDE heading oislam
+                // dead-reckons with is not independent of what oislam sends: no compass of its
+                // own to calibrate a bias of. With the bias in the graph SITL's heading error
+                // went from -7 to -14 deg in the 100 s test (docs/results.md); here the heading
+                // stays a plain factor.
+                let text = companion_config_text(path, &world, &trajectory, mission.seed, endpoints)?
+                    + "\n[slam.noise]\nheading_sigma_deg = 3.0\nheading_bias_sigma_deg = 0.0\n";
                 std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
             }
             println!("mavlink tcp {mav_addr} sonar tcp {sonar_addr} status to udp {sonar_status_to}");
@@ -274,7 +280,13 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(path) = &companion_config {
                 let at = |p: u16| SocketAddr::from(([127, 0, 0, 1], p));
                 let endpoints = (at(5760), at(52100), at(52102));
-                let text = companion_config_text(path, &world, &trajectory, mission.seed, endpoints)?;
+                // EKF3 fuses oislam's positions and velocities, so the ATTITUDE heading oislam
+                // dead-reckons with is not independent of what oislam sends: no compass of its
+                // own to calibrate a bias of. With the bias in the graph SITL's heading error
+                // went from -7 to -14 deg in the 100 s test (docs/results.md); here the heading
+                // stays a plain factor.
+                let text = companion_config_text(path, &world, &trajectory, mission.seed, endpoints)?
+                    + "\n[slam.noise]\nheading_sigma_deg = 3.0\nheading_bias_sigma_deg = 0.0\n";
                 std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
             }
             let start = Vehicle::new(&trajectory, VehicleLimits::default()).state;

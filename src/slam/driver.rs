@@ -8,9 +8,11 @@ use super::dead_reckoning::{DeadReckoning, DeadReckoningConfig};
 use super::global::{GlobalFactorConfig, GlobalFactors, GlobalMeasurement};
 use super::icp::{ConsensusGrid, GuessSearch, Icp, IcpConfig, IcpResult, ScanTarget};
 use super::pcm::{CHI2_3DOF_99, LoopCandidate, maximum_consistent_set};
-use super::pose_graph::{LmParams, NoiseModel, PoseGraph, RobustKernel, Values};
+use super::pose_graph::{
+    BiasBetweenFactor, BiasPriorFactor, Factor, HeadingFactor, LmParams, NoiseModel, PoseGraph, RobustKernel, Values,
+};
 use super::projection::{ProjectionConfig, Projector, voxel_downsample};
-use crate::geometry::{Mat3, Point2, Pose2, Tangent};
+use crate::geometry::{Mat3, Point2, Pose2, Tangent, wrap_angle};
 use crate::sonar::{Fan, PolarImage};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashSet};
@@ -149,10 +151,16 @@ pub struct NoiseConfig {
     /// is small). Twice as loose, the overhead-image factors could not carry a correction back
     /// along the track (`benches/fly_through_table.py` with `[noise]` overrides).
     pub odometry_sigmas: [f64; 3],
-    /// The AHRS heading at each keyframe as a unary factor, degrees (0: none). Wider than the
-    /// compass's own sigma: its error is slow (magnetic disturbances), so successive keyframes
-    /// do not bring independent information.
+    /// The AHRS heading at each keyframe as a factor, degrees (0: none). With a heading bias
+    /// (below) this is only its fast, white part; without one it must be wider than the
+    /// compass's own sigma, since successive keyframes then share its slow error.
     pub heading_sigma_deg: f64,
+    /// The compass's slow error (magnetic disturbances, soft iron, a wrong declination) as a
+    /// first-order Gauss-Markov bias in the graph: stationary sigma, degrees (0: no bias), and
+    /// correlation time, seconds. The initial fix and the overhead-image factors calibrate it,
+    /// so the heading between structures holds to them rather than to the compass.
+    pub heading_bias_sigma_deg: f64,
+    pub heading_bias_correlation_s: f64,
     /// Velocity uncertainty while dead reckoning holds the velocity across a DVL dropout, m/s:
     /// widens the odometry (and the scan-match gate) by this times the seconds bridged.
     pub dropout_velocity_sigma_mps: f64,
@@ -170,7 +178,9 @@ impl Default for NoiseConfig {
         Self {
             prior_sigmas: [0.1, 0.1, 0.01],
             odometry_sigmas: [0.1, 0.1, 0.01],
-            heading_sigma_deg: 3.0,
+            heading_sigma_deg: 0.5,
+            heading_bias_sigma_deg: 1.5,
+            heading_bias_correlation_s: 200.0,
             dropout_velocity_sigma_mps: 0.1,
         }
     }
@@ -432,11 +442,34 @@ impl Slam {
             }
         }
         if n.heading_sigma_deg > 0.0 {
-            // The AHRS heading is absolute (compass): loose in position, tight in yaw.
-            let at = self.values.at(k);
-            let heading = Pose2::new(at.x, at.y, dr.yaw);
-            self.graph.add_prior(k, heading, NoiseModel::from_sigmas(1e3, 1e3, n.heading_sigma_deg.to_radians()));
+            self.add_heading_factor(k, dr.yaw);
         }
+    }
+
+    /// The AHRS heading `measured` at keyframe `k`: through keyframe `k`'s heading bias when one
+    /// is modelled, else as a prior loose in position and tight in yaw.
+    fn add_heading_factor(&mut self, k: usize, measured: f64) {
+        let n = self.config.noise;
+        let sigma = n.heading_sigma_deg.to_radians();
+        if n.heading_bias_sigma_deg <= 0.0 {
+            let at = self.values.at(k);
+            let heading = Pose2::new(at.x, at.y, measured);
+            self.graph.add_prior(k, heading, NoiseModel::from_sigmas(1e3, 1e3, sigma));
+            return;
+        }
+        let stationary = n.heading_bias_sigma_deg.to_radians();
+        if k == 0 {
+            self.values.insert_bias(0, wrap_angle(measured - self.values.at(0).yaw));
+            self.graph.add(Factor::BiasPrior(BiasPriorFactor { bias: 0, mean: 0.0, sigma: stationary }));
+        } else {
+            let dt = (self.keyframes[k].time - self.keyframes[k - 1].time).max(0.0);
+            let phi = (-dt / n.heading_bias_correlation_s.max(1e-3)).exp();
+            // A floor on the step's sigma: keyframes a moment apart must not weld the biases.
+            let step = (stationary * (1.0 - phi * phi).sqrt()).max(1e-4);
+            self.values.insert_bias(k, phi * self.values.bias(k - 1));
+            self.graph.add(Factor::BiasBetween(BiasBetweenFactor { bias1: k - 1, bias2: k, phi, sigma: step }));
+        }
+        self.graph.add(Factor::Heading(HeadingFactor { key: k, bias: k, measured, sigma }));
     }
 
     /// Points of keyframes `keys`, in the frame of keyframe `frame` (current estimates).

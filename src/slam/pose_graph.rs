@@ -6,10 +6,14 @@
 //! `Log(z^-1 (x1^-1 x2))`, both as in GTSAM, so that errors are directly comparable. The
 //! objective is `sum 0.5 rho(|e|^2_Sigma)`, `rho(s) = s` without a robust kernel.
 //!
+//! Besides poses, `Values` holds scalar heading biases (a compass's slow error), each tied to
+//! poses by `HeadingFactor`s and to the next bias by a Gauss-Markov `BiasBetweenFactor`; in
+//! the linear system they come after all the poses.
+//!
 //! The symbolic factorisation (AMD ordering, elimination tree) is kept while the sparsity
 //! pattern is unchanged: across iterations, and across solves while no factor or pose is added.
 
-use crate::geometry::{Mat3, Pose2, Tangent, right_jacobian_inverse};
+use crate::geometry::{Mat3, Pose2, Tangent, right_jacobian_inverse, wrap_angle};
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
 use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
@@ -17,21 +21,26 @@ use faer::{Mat, Side};
 use thiserror::Error;
 
 pub type Key = usize;
+/// Index of a heading bias in `Values::heading_biases`.
+pub type BiasKey = usize;
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum GraphError {
     #[error("factor refers to pose {0}, but only {1} poses exist")]
     MissingPose(Key, usize),
+    #[error("factor refers to heading bias {0}, but only {1} biases exist")]
+    MissingBias(BiasKey, usize),
     #[error("the linear system is not positive definite (unconstrained poses or bad noise models)")]
     NotPositiveDefinite,
     #[error("sparse matrix error: {0}")]
     Sparse(String),
 }
 
-/// The current estimate of every pose, indexed by key.
+/// The current estimate of every pose, indexed by key, and of every heading bias (radians).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Values {
     pub poses: Vec<Pose2>,
+    pub heading_biases: Vec<f64>,
 }
 
 impl Values {
@@ -49,6 +58,15 @@ impl Values {
     }
     pub fn is_empty(&self) -> bool {
         self.poses.is_empty()
+    }
+    pub fn insert_bias(&mut self, key: BiasKey, bias: f64) {
+        if key >= self.heading_biases.len() {
+            self.heading_biases.resize(key + 1, 0.0);
+        }
+        self.heading_biases[key] = bias;
+    }
+    pub fn bias(&self, key: BiasKey) -> f64 {
+        self.heading_biases[key]
     }
 }
 
@@ -157,10 +175,86 @@ impl BetweenFactor {
     }
 }
 
+/// A heading measured with a slowly varying bias: `measured = yaw(x) + b + white noise`. The
+/// AHRS heading is absolute, but its error is slow (magnetic disturbances, a wrong
+/// declination): with the bias as a variable, many keyframes do not average that error away as
+/// if it were independent, and absolute headings (the initial fix, the overhead-image factors)
+/// calibrate it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeadingFactor {
+    pub key: Key,
+    pub bias: BiasKey,
+    pub measured: f64,
+    pub sigma: f64,
+}
+
+/// A first-order Gauss-Markov step between two biases: `b2 = phi b1 + w`, `w ~ N(0, sigma^2)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BiasBetweenFactor {
+    pub bias1: BiasKey,
+    pub bias2: BiasKey,
+    pub phi: f64,
+    pub sigma: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BiasPriorFactor {
+    pub bias: BiasKey,
+    pub mean: f64,
+    pub sigma: f64,
+}
+
+impl HeadingFactor {
+    pub fn error(&self, x: &Pose2, b: f64) -> f64 {
+        wrap_angle(x.yaw + b - self.measured)
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Factor {
     Prior(PriorFactor),
     Between(BetweenFactor),
+    Heading(HeadingFactor),
+    BiasBetween(BiasBetweenFactor),
+    BiasPrior(BiasPriorFactor),
+}
+
+/// A scalar factor linearised and whitened: residual `e` and the non-zero entries of its
+/// Jacobian row (`j[i]` at column `cols[i]`, the first `len` of them).
+struct ScalarRow {
+    e: f64,
+    cols: [usize; 2],
+    j: [f64; 2],
+    len: usize,
+}
+
+impl Factor {
+    /// The scalar factors' rows; `n_poses` places the biases after the poses. Heading's yaw
+    /// Jacobian is 1 under the right perturbation, as the bias's is.
+    fn scalar_row(&self, values: &Values, n_poses: usize) -> Option<ScalarRow> {
+        let bias_col = |b: BiasKey| 3 * n_poses + b;
+        match *self {
+            Factor::Heading(h) => Some(ScalarRow {
+                e: h.error(&values.at(h.key), values.bias(h.bias)) / h.sigma,
+                cols: [3 * h.key + 2, bias_col(h.bias)],
+                j: [1.0 / h.sigma, 1.0 / h.sigma],
+                len: 2,
+            }),
+            Factor::BiasBetween(b) => Some(ScalarRow {
+                e: (values.bias(b.bias2) - b.phi * values.bias(b.bias1)) / b.sigma,
+                cols: [bias_col(b.bias1), bias_col(b.bias2)],
+                j: [-b.phi / b.sigma, 1.0 / b.sigma],
+                len: 2,
+            }),
+            Factor::BiasPrior(p) => Some(ScalarRow {
+                e: (values.bias(p.bias) - p.mean) / p.sigma,
+                cols: [bias_col(p.bias), 0],
+                j: [1.0 / p.sigma, 0.0],
+                len: 1,
+            }),
+            Factor::Prior(_) | Factor::Between(_) => None,
+        }
+    }
 }
 
 /// Levenberg-Marquardt settings (GTSAM's defaults where they exist).
@@ -200,6 +294,7 @@ pub struct OptimizeReport {
 /// The sparsity pattern of the normal equations and what was derived from it.
 struct Structure {
     n_poses: usize,
+    n_biases: usize,
     n_factors: usize,
     symbolic: SymbolicSparseColMat<usize>,
     argsort: Argsort<usize>,
@@ -220,6 +315,16 @@ fn block_indices(a: usize, b: usize, out: &mut Vec<Pair<usize, usize>>) {
             if a != b || i <= j {
                 out.push(Pair { row: 3 * a + i, col: 3 * b + j });
             }
+        }
+    }
+}
+
+/// Upper-triangle entries of a scalar factor's outer product, in `normal_equations`' order.
+fn scalar_indices(r: &ScalarRow, out: &mut Vec<Pair<usize, usize>>) {
+    for a in 0..r.len {
+        for b in a..r.len {
+            let (i, j) = (r.cols[a], r.cols[b]);
+            out.push(Pair { row: i.min(j), col: i.max(j) });
         }
     }
 }
@@ -257,16 +362,20 @@ impl PoseGraph {
     }
 
     fn check(&self, values: &Values) -> Result<(), GraphError> {
-        let n = values.len();
+        let (n, m) = (values.len(), values.heading_biases.len());
         for f in &self.factors {
-            let keys = match f {
-                Factor::Prior(p) => [p.key, p.key],
-                Factor::Between(b) => [b.key1, b.key2],
+            let (poses, biases) = match *f {
+                Factor::Prior(p) => ([p.key, p.key], None),
+                Factor::Between(b) => ([b.key1, b.key2], None),
+                Factor::Heading(h) => ([h.key, h.key], Some([h.bias, h.bias])),
+                Factor::BiasBetween(b) => ([0, 0], Some([b.bias1, b.bias2])),
+                Factor::BiasPrior(p) => ([0, 0], Some([p.bias, p.bias])),
             };
-            for k in keys {
-                if k >= n {
-                    return Err(GraphError::MissingPose(k, n));
-                }
+            if let Some(&k) = poses.iter().find(|&&k| k >= n) {
+                return Err(GraphError::MissingPose(k, n));
+            }
+            if let Some(&b) = biases.iter().flatten().find(|&&b| b >= m) {
+                return Err(GraphError::MissingBias(b, m));
             }
         }
         Ok(())
@@ -284,13 +393,18 @@ impl PoseGraph {
                     let s = (b.noise.sqrt_information * b.error(&values.at(b.key1), &values.at(b.key2))).norm_squared();
                     0.5 * b.kernel.rho(s)
                 }
+                Factor::Heading(_) | Factor::BiasBetween(_) | Factor::BiasPrior(_) => {
+                    f.scalar_row(values, values.len()).map_or(0.0, |r| 0.5 * r.e * r.e)
+                }
             })
             .sum()
     }
 
-    fn ensure_structure(&mut self, n: usize) -> Result<bool, GraphError> {
+    fn ensure_structure(&mut self, values: &Values) -> Result<bool, GraphError> {
+        let (n, m) = (values.len(), values.heading_biases.len());
         if let Some(s) = &self.structure
             && s.n_poses == n
+            && s.n_biases == m
             && s.n_factors == self.factors.len()
         {
             return Ok(true);
@@ -307,18 +421,25 @@ impl PoseGraph {
                         block_indices(a, c, &mut idx);
                     }
                 }
+                Factor::Heading(_) | Factor::BiasBetween(_) | Factor::BiasPrior(_) => {
+                    if let Some(r) = f.scalar_row(values, n) {
+                        scalar_indices(&r, &mut idx);
+                    }
+                }
             }
         }
-        // Every pose's diagonal, for the damping term (and so that the pattern is complete).
+        // Every variable's diagonal, for the damping term (and so that the pattern is complete).
         for k in 0..n {
             block_indices(k, k, &mut idx);
         }
-        let dim = 3 * n;
+        let dim = 3 * n + m;
+        idx.extend((3 * n..dim).map(|i| Pair { row: i, col: i }));
         let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(dim, dim, &idx)
             .map_err(|e| GraphError::Sparse(format!("{e:?}")))?;
         let llt =
             SymbolicLlt::try_new(symbolic.as_ref(), Side::Upper).map_err(|e| GraphError::Sparse(format!("{e:?}")))?;
-        self.structure = Some(Structure { n_poses: n, n_factors: self.factors.len(), symbolic, argsort, llt });
+        self.structure =
+            Some(Structure { n_poses: n, n_biases: m, n_factors: self.factors.len(), symbolic, argsort, llt });
         Ok(false)
     }
 
@@ -334,8 +455,9 @@ impl PoseGraph {
         h_vals.clear();
         g.iter_mut().for_each(|x| *x = 0.0);
         let n = values.len();
-        let mut diag = vec![0.0f64; 3 * n];
-        let mut add_g = |k: usize, v: &Tangent| {
+        let dim = g.len();
+        let mut diag = vec![0.0f64; dim];
+        let add_g = |g: &mut [f64], k: usize, v: &Tangent| {
             for i in 0..3 {
                 g[3 * k + i] += v[i];
             }
@@ -349,7 +471,7 @@ impl PoseGraph {
                     let (we, wj) = (we * w, p.noise.sqrt_information * j * w);
                     let h = wj.transpose() * wj;
                     block_values(&h, true, h_vals);
-                    add_g(p.key, &(wj.transpose() * we));
+                    add_g(g, p.key, &(wj.transpose() * we));
                     for i in 0..3 {
                         diag[3 * p.key + i] += h[(i, i)];
                     }
@@ -368,11 +490,21 @@ impl PoseGraph {
                     if a != c {
                         block_values(&hac, false, h_vals);
                     }
-                    add_g(b.key1, &(wj1.transpose() * we));
-                    add_g(b.key2, &(wj2.transpose() * we));
+                    add_g(g, b.key1, &(wj1.transpose() * we));
+                    add_g(g, b.key2, &(wj2.transpose() * we));
                     for i in 0..3 {
                         diag[3 * b.key1 + i] += h11[(i, i)];
                         diag[3 * b.key2 + i] += h22[(i, i)];
+                    }
+                }
+                Factor::Heading(_) | Factor::BiasBetween(_) | Factor::BiasPrior(_) => {
+                    let Some(r) = f.scalar_row(values, n) else { continue };
+                    for a in 0..r.len {
+                        g[r.cols[a]] += r.j[a] * r.e;
+                        diag[r.cols[a]] += r.j[a] * r.j[a];
+                        for b in a..r.len {
+                            h_vals.push(r.j[a] * r.j[b]);
+                        }
                     }
                 }
             }
@@ -385,6 +517,7 @@ impl PoseGraph {
             }
             block_values(&d, true, h_vals);
         }
+        h_vals.extend((3 * n..dim).map(|i| lambda * if diagonal_damping { diag[i].max(1e-9) } else { 1.0 }));
     }
 
     fn solve_step(&self, h_vals: &[f64], g: &[f64]) -> Result<Vec<f64>, GraphError> {
@@ -399,6 +532,7 @@ impl PoseGraph {
     }
 
     fn retract_all(values: &Values, delta: &[f64]) -> Values {
+        let n = values.len();
         Values {
             poses: values
                 .poses
@@ -406,21 +540,25 @@ impl PoseGraph {
                 .enumerate()
                 .map(|(k, p)| p.retract(&Tangent::new(delta[3 * k], delta[3 * k + 1], delta[3 * k + 2])))
                 .collect(),
+            heading_biases: values.heading_biases.iter().enumerate().map(|(j, b)| b + delta[3 * n + j]).collect(),
         }
+    }
+
+    fn dimension(values: &Values) -> usize {
+        3 * values.len() + values.heading_biases.len()
     }
 
     /// Levenberg-Marquardt from `initial`.
     pub fn optimize(&mut self, initial: &Values, params: &LmParams) -> Result<(Values, OptimizeReport), GraphError> {
         self.check(initial)?;
-        let n = initial.len();
-        let reused = self.ensure_structure(n)?;
+        let reused = self.ensure_structure(initial)?;
         let mut values = initial.clone();
         let mut err = self.error(&values);
         let mut report =
             OptimizeReport { initial_error: err, final_error: err, symbolic_reused: reused, iterations: 0 };
         let mut lambda = params.initial_lambda;
         let mut h_vals = Vec::new();
-        let mut g = vec![0.0; 3 * n];
+        let mut g = vec![0.0; Self::dimension(initial)];
         while report.iterations < params.max_iterations {
             report.iterations += 1;
             let mut improved = false;
@@ -463,17 +601,17 @@ impl PoseGraph {
     /// column by column through the same sparse factorisation).
     pub fn marginal_covariances(&mut self, values: &Values, keys: &[Key]) -> Result<Vec<Mat3>, GraphError> {
         self.check(values)?;
-        let n = values.len();
-        self.ensure_structure(n)?;
+        self.ensure_structure(values)?;
         let mut h_vals = Vec::new();
-        let mut g = vec![0.0; 3 * n];
+        let dim = Self::dimension(values);
+        let mut g = vec![0.0; dim];
         self.normal_equations(values, 0.0, false, &mut h_vals, &mut g);
         let s = self.structure.as_ref().expect("structure built");
         let h = SparseColMat::new_from_argsort(s.symbolic.clone(), &s.argsort, &h_vals)
             .map_err(|e| GraphError::Sparse(format!("{e:?}")))?;
         let llt = Llt::try_new_with_symbolic(s.llt.clone(), h.as_ref(), Side::Upper)
             .map_err(|_| GraphError::NotPositiveDefinite)?;
-        let mut rhs = Mat::<f64>::zeros(3 * n, 3 * keys.len());
+        let mut rhs = Mat::<f64>::zeros(dim, 3 * keys.len());
         for (c, &k) in keys.iter().enumerate() {
             for i in 0..3 {
                 rhs[(3 * k + i, 3 * c + i)] = 1.0;
@@ -532,6 +670,63 @@ mod tests {
             let np = numeric_jacobian(|d| p.error(&x1.retract(d)));
             assert!((jp - np).abs().max() < 1e-6);
         }
+    }
+
+    #[test]
+    fn scalar_factor_rows_match_numerical_differentiation() {
+        let mut v = Values::default();
+        v.insert(0, Pose2::new(1.0, -2.0, 3.1));
+        v.insert_bias(0, 0.2);
+        v.insert_bias(1, -0.1);
+        let factors = [
+            Factor::Heading(HeadingFactor { key: 0, bias: 1, measured: -3.0, sigma: 0.01 }),
+            Factor::BiasBetween(BiasBetweenFactor { bias1: 0, bias2: 1, phi: 0.9, sigma: 0.02 }),
+            Factor::BiasPrior(BiasPriorFactor { bias: 1, mean: 0.05, sigma: 0.03 }),
+        ];
+        let h = 1e-7;
+        for f in factors {
+            let r = f.scalar_row(&v, 1).unwrap();
+            for a in 0..r.len {
+                let mut delta = vec![0.0; 5];
+                delta[r.cols[a]] = h;
+                let plus = f.scalar_row(&PoseGraph::retract_all(&v, &delta), 1).unwrap().e;
+                delta[r.cols[a]] = -h;
+                let minus = f.scalar_row(&PoseGraph::retract_all(&v, &delta), 1).unwrap().e;
+                assert!(((plus - minus) / (2.0 * h) - r.j[a]).abs() < 1e-4 * r.j[a].abs(), "{f:?} column {a}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_constant_compass_bias_is_calibrated_by_an_absolute_heading_not_averaged_in() {
+        // Straight east at true heading 0, the compass reads 0.12 rad; the first pose's prior
+        // knows the heading to 0.01 rad.
+        let mut g = PoseGraph::new();
+        let mut v = Values::default();
+        let n = 30;
+        g.add_prior(0, Pose2::IDENTITY, NoiseModel::from_sigmas(0.1, 0.1, 0.01));
+        g.add(Factor::BiasPrior(BiasPriorFactor { bias: 0, mean: 0.0, sigma: 0.2 }));
+        for k in 0..n {
+            v.insert(k, Pose2::new(k as f64, 0.0, 0.12));
+            v.insert_bias(k, 0.0);
+            g.add(Factor::Heading(HeadingFactor { key: k, bias: k, measured: 0.12, sigma: 0.01 }));
+            if k > 0 {
+                g.add_between(
+                    k - 1,
+                    k,
+                    Pose2::new(1.0, 0.0, 0.0),
+                    NoiseModel::from_sigmas(0.1, 0.1, 0.01),
+                    RobustKernel::None,
+                );
+                g.add(Factor::BiasBetween(BiasBetweenFactor { bias1: k - 1, bias2: k, phi: 0.999, sigma: 0.002 }));
+            }
+        }
+        let (out, _) = g.optimize(&v, &LmParams::default()).unwrap();
+        assert!(out.at(n - 1).yaw.abs() < 0.02, "heading {}", out.at(n - 1).yaw);
+        assert!((out.bias(n - 1) - 0.12).abs() < 0.02, "bias {}", out.bias(n - 1));
+        // The marginals still come out (poses first, biases after them in the system).
+        let cov = g.marginal_covariances(&out, &[n - 1]).unwrap();
+        assert!(cov[0][(2, 2)].sqrt() < 0.05);
     }
 
     #[test]

@@ -28,7 +28,30 @@ pub struct SlamReport {
     pub overhead: Option<crate::overhead::OverheadStats>,
     /// The absolute (OI) factors: received, accepted, rejected by reason.
     pub global_factors: super::global::GlobalStats,
+    /// The compass's heading bias as the graph estimates it, when the graph models one.
+    pub heading_bias_deg: Option<HeadingBiasSummary>,
     pub wall_time_s: f64,
+}
+
+/// The estimated heading bias over the run, degrees.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct HeadingBiasSummary {
+    pub first: f64,
+    pub last: f64,
+    pub mean: f64,
+    pub max_abs: f64,
+}
+
+impl HeadingBiasSummary {
+    fn of(biases: &[f64]) -> Option<Self> {
+        let deg: Vec<f64> = biases.iter().map(|b| b.to_degrees()).collect();
+        Some(Self {
+            first: *deg.first()?,
+            last: *deg.last()?,
+            mean: deg.iter().sum::<f64>() / deg.len() as f64,
+            max_abs: deg.iter().fold(0.0, |m, b| m.max(b.abs())),
+        })
+    }
 }
 
 pub fn report(run: &OfflineRun, recording: &Path, wall_time_s: f64) -> SlamReport {
@@ -52,6 +75,7 @@ pub fn report(run: &OfflineRun, recording: &Path, wall_time_s: f64) -> SlamRepor
             .flatten(),
         overhead: run.overhead.clone(),
         global_factors: run.slam.global.stats.clone(),
+        heading_bias_deg: HeadingBiasSummary::of(&run.slam.values.heading_biases),
         wall_time_s,
     }
 }
