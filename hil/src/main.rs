@@ -213,13 +213,7 @@ fn run(cli: Cli) -> Result<()> {
             let (mav_addr, sonar_addr) = (tcp.local_addr()?, sonar.data.local_addr()?);
             if let Some(path) = &companion_config {
                 let endpoints = (mav_addr, sonar_addr, sonar_status_to);
-                // EKF3 fuses oislam's positions and velocities, so the ATTITUDE heading oislam
-                // dead-reckons with is not independent of what oislam sends: no compass of its
-                // own to calibrate a bias of. With the bias in the graph SITL's heading error
-                // went from -7 to -14 deg in the 100 s test (docs/results.md); here the heading
-                // stays a plain factor.
-                let text = companion_config_text(path, &world, &trajectory, mission.seed, endpoints)?
-                    + "\n[slam.noise]\nheading_sigma_deg = 3.0\nheading_bias_sigma_deg = 0.0\n";
+                let text = companion_config_text(path, &world, &trajectory, mission.seed, endpoints)?;
                 std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
             }
             println!("mavlink tcp {mav_addr} sonar tcp {sonar_addr} status to udp {sonar_status_to}");
@@ -283,8 +277,8 @@ fn run(cli: Cli) -> Result<()> {
                 // EKF3 fuses oislam's positions and velocities, so the ATTITUDE heading oislam
                 // dead-reckons with is not independent of what oislam sends: no compass of its
                 // own to calibrate a bias of. With the bias in the graph SITL's heading error
-                // went from -7 to -14 deg in the 100 s test (docs/results.md); here the heading
-                // stays a plain factor.
+                // went from +4.9 to +8.8 deg in the 100 s test (docs/results.md); here the
+                // heading stays a plain factor.
                 let text = companion_config_text(path, &world, &trajectory, mission.seed, endpoints)?
                     + "\n[slam.noise]\nheading_sigma_deg = 3.0\nheading_bias_sigma_deg = 0.0\n";
                 std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
