@@ -128,8 +128,8 @@ fn ardusub_sitl_flies_the_route_on_oislam() {
     let texts = texts(&r);
     assert!(texts.iter().any(|t| t.contains("using external nav")), "EKF3 never took the estimates: {texts:?}");
     assert!(r["sim_states"].as_u64().unwrap() > 1000, "SIM_STATE did not flow");
-    // oislam's preflight check, through SITL's forwarding: without GPS ArduSub has no declination.
-    assert!(texts.iter().any(|t| t.starts_with("oislam: COMPASS_DEC unset")), "{texts:?}");
+    // The site's declination is set (`hil/sitl/sitl-extra.params`), so the preflight check is quiet.
+    assert!(!texts.iter().any(|t| t.starts_with("oislam: COMPASS_DEC")), "{texts:?}");
     // The pilot flies it: armed in GUIDED only after EKF3 took the estimates, along the route at
     // the carrot's pace, at depth. `FollowReport::failures` (whose unit test shows that a vehicle
     // that never armed, or crept, fails it) holds the full bar: 90 % of the planned distance and
