@@ -66,10 +66,11 @@ fn closed_loop(sitl: &std::path::Path, name: &str, extra: &str, drive: bool, sec
         .replace("tcpout:127.0.0.1:5760", &format!("tcpout:127.0.0.1:{serial0}"))
         .replace("data_port = 52100", &format!("data_port = {data}"))
         .replace("status_port = 52102", &format!("status_port = {status}"))
-        // The direct registration: SITL's compass (EKF3's yaw source here) sits 7-18 deg off
-        // SIM_STATE's heading, and the network's more numerous factors turn oislam's track to
-        // the true heading harder, away from EKF3's; with them the vehicle ended 8 and 10 m off
-        // the route in two runs of two (issue 14's heading question), with these it stays on.
+        // The direct registration: before the declination was set, SITL's heading sat 7-18 deg
+        // off SIM_STATE's, and the network's more numerous factors turned oislam's track to the
+        // true heading harder, away from EKF3's (8 and 10 m off the route in two runs of two).
+        // With the declination set, this test with the network was 3.46 and 3.44 m off the
+        // route (EKF3 6.3 and 5.8 m from the truth), against 1.64 m with these.
         + "\n[slam.overhead]\nregistration = \"direct\"\n";
     std::fs::write(dir.join("companion.toml"), config).unwrap();
     std::fs::write(dir.join("extra.params"), extra).unwrap();
