@@ -364,17 +364,17 @@ impl PoseGraph {
     fn check(&self, values: &Values) -> Result<(), GraphError> {
         let (n, m) = (values.len(), values.heading_biases.len());
         for f in &self.factors {
-            let (poses, biases) = match *f {
-                Factor::Prior(p) => ([p.key, p.key], None),
-                Factor::Between(b) => ([b.key1, b.key2], None),
-                Factor::Heading(h) => ([h.key, h.key], Some([h.bias, h.bias])),
-                Factor::BiasBetween(b) => ([0, 0], Some([b.bias1, b.bias2])),
-                Factor::BiasPrior(p) => ([0, 0], Some([p.bias, p.bias])),
+            let (poses, biases): ([Option<Key>; 2], [Option<BiasKey>; 2]) = match *f {
+                Factor::Prior(p) => ([Some(p.key), None], [None, None]),
+                Factor::Between(b) => ([Some(b.key1), Some(b.key2)], [None, None]),
+                Factor::Heading(h) => ([Some(h.key), None], [Some(h.bias), None]),
+                Factor::BiasBetween(b) => ([None, None], [Some(b.bias1), Some(b.bias2)]),
+                Factor::BiasPrior(p) => ([None, None], [Some(p.bias), None]),
             };
-            if let Some(&k) = poses.iter().find(|&&k| k >= n) {
+            if let Some(k) = poses.into_iter().flatten().find(|&k| k >= n) {
                 return Err(GraphError::MissingPose(k, n));
             }
-            if let Some(&b) = biases.iter().flatten().find(|&&b| b >= m) {
+            if let Some(b) = biases.into_iter().flatten().find(|&b| b >= m) {
                 return Err(GraphError::MissingBias(b, m));
             }
         }
