@@ -14,7 +14,6 @@ fn oislam(args: &[&str]) -> (bool, String) {
 #[test]
 fn bad_arguments_and_files_give_clear_errors() {
     let dir = common::scratch_dir("cli");
-    std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("o");
     let out = out.to_str().unwrap();
     let (ok, text) = oislam(&["sim", "--world", "atlantis", "--out", out]);

@@ -64,7 +64,6 @@ fn hil_run(
     limit: Duration,
 ) -> (serde_json::Value, String) {
     let dir = common::scratch_dir(&format!("e2e-{name}"));
-    std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("faults.toml"), FAULTS).unwrap();
     let status_port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let server = Command::new(hil)

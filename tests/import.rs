@@ -41,7 +41,6 @@ fn a_tlog_imports_frame_for_frame_and_pymavlink_agrees() {
         tlog.extend(f);
     }
     let dir = common::scratch_dir("import");
-    std::fs::create_dir_all(&dir).unwrap();
     let tlog_path = dir.join("mission.tlog");
     std::fs::write(&tlog_path, &tlog).unwrap();
     let rec = dir.join("tlog.oisrec");
@@ -107,7 +106,6 @@ fn a_real_oculus_dump_imports_as_the_sonar_stream() {
 fn the_real_bluerov2_tlog_imports_as_pymavlink_reads_it_and_replays_with_the_right_autopilot() {
     let Some(path) = common::shared_data("tlog/bluerov2-surface-ardusub-4.1.1.tlog") else { return };
     let dir = common::scratch_dir("real-tlog");
-    std::fs::create_dir_all(&dir).unwrap();
     let rec = dir.join("real.oisrec");
     let w = RecordWriter::new(std::fs::File::create(&rec).unwrap(), "real.oisrec", 0, Default::default()).unwrap();
     let summary = import_tlog(std::fs::File::open(&path).unwrap(), w).unwrap();
@@ -226,7 +224,6 @@ fn a_raw_mavlink_capture_imports_every_frame_timed_from_the_autopilots_boot_cloc
     assert!((200.0..300.0).contains(&span), "{span}");
     // `oislam replay` takes the capture as it is, noise at its very start included.
     let dir = common::scratch_dir("raw-replay");
-    std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("capture.bin"), &raw).unwrap();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_oislam"))
         .arg("replay")

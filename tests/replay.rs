@@ -46,7 +46,6 @@ fn same(a: &Path, b: &Path, files: &[&str]) {
 #[test]
 fn replay_gives_what_slam_gives_and_reads_tlogs_with_sonar_dumps() {
     let dir = common::scratch_dir("replay");
-    std::fs::create_dir_all(&dir).unwrap();
     let arrivals = mission();
     let rec = dir.join("mission.oisrec");
     let mut w = recording_writer(&rec);
@@ -93,7 +92,6 @@ fn replay_gives_what_slam_gives_and_reads_tlogs_with_sonar_dumps() {
 #[test]
 fn replay_with_the_configured_map_gives_what_slam_with_the_map_gives() {
     let dir = common::scratch_dir("replay-map");
-    std::fs::create_dir_all(&dir).unwrap();
     let arrivals = mission();
     let rec = dir.join("mission.oisrec");
     let mut w = recording_writer(&rec);

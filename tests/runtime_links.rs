@@ -178,7 +178,6 @@ fn tcpin_autopilot_and_a_sonar_found_by_its_broadcast() {
 fn a_companion_killed_with_sigkill_leaves_a_recording_that_replays() {
     let port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let dir = common::scratch_dir("kill9");
-    std::fs::create_dir_all(&dir).unwrap();
     let config = format!(
         "[autopilot]\nconnection = \"udpin:127.0.0.1:{port}\"\n[sonar]\naddress = \"127.0.0.1\"\ndata_port = {}\nstatus_port = {}\n[recorder]\ndirectory = \"{}\"\n",
         TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port(),

@@ -40,7 +40,6 @@ fn against_pymavlink(transport: &str) {
         return;
     }
     let dir = common::scratch_dir(&format!("peers-{transport}"));
-    std::fs::create_dir_all(&dir).unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/autopilot_peer.py");
     let signed = transport == "signed";
     let mut peer = Command::new("python3");

@@ -62,7 +62,6 @@ fn a_recording_played_through_a_pty_at_4x_gives_what_its_replay_gives() {
         return;
     }
     let dir = common::scratch_dir("serial-playback");
-    std::fs::create_dir_all(&dir).unwrap();
     write_mission(&dir.join("mission.oisrec"));
     let status_port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let player = Command::new(&hil)

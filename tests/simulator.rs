@@ -182,7 +182,6 @@ fn dvl_drops_out_in_bursts_and_when_the_bottom_is_lost() {
 fn recordings_read_back_survive_a_cut_and_report_damage_with_offsets() {
     let arrivals = short_mission(2);
     let dir = common::scratch_dir("rec");
-    std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("m.oisrec");
     let mut meta = serde_json::Map::new();
     meta.insert("world".into(), "val-marina".into());
@@ -234,7 +233,6 @@ fn bad_world_files_and_unknown_names_are_clear_errors() {
     let e = resolve_world("no-such-world").unwrap_err().to_string();
     assert!(e.contains("no-such-world") && e.contains("val-marina"), "{e}");
     let dir = common::scratch_dir("world");
-    std::fs::create_dir_all(&dir).unwrap();
     let p = dir.join("broken.toml");
     std::fs::write(&p, "format = \"oislam-world\"\nversion = 1\nname = [\n").unwrap();
     let e = resolve_world(p.to_str().unwrap()).unwrap_err().to_string();

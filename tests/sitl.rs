@@ -50,7 +50,6 @@ fn closed_loop(sitl: &std::path::Path, name: &str, extra: &str, drive: bool, sec
     assert!(hil.exists(), "{} not built (cargo test --workspace)", hil.display());
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let dir = common::scratch_dir(&format!("sitl-{name}"));
-    std::fs::create_dir_all(&dir).unwrap();
     let home = Command::new(&hil)
         .args(["sitl-home", "--world", "val-marina", "--trajectory", "fly-through-lr", "--companion-config"])
         .arg(dir.join("companion.toml"))
@@ -183,7 +182,6 @@ fn every_name_of_the_4_7_file_exists_in_sitl_with_its_value() {
         })
         .collect();
     let dir = common::scratch_dir("sitl-params");
-    std::fs::create_dir_all(&dir).unwrap();
     let instance = free_instance();
     let _sitl = Reaper(
         Command::new(sitl)

@@ -66,7 +66,6 @@ fn oislam(dir: &Path, args: &[&str]) {
 #[test]
 fn the_page_follows_a_replay_in_chromium() {
     let dir = common::scratch_dir("web-view");
-    std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("channel.toml"), CHANNEL).unwrap();
     oislam(&dir, &["sim", "--world", "val-marina", "--trajectory", "channel.toml", "--out", "sim"]);
     // The companion configuration: the simulation's map as its [map].
