@@ -307,3 +307,29 @@ mod damaged_tlogs {
         }
     }
 }
+
+/// The real tlog's magnetometer (RAW_IMU, 2 Hz) against its AHRS (ATTITUDE), with the
+/// declination the autopilot itself answered (its COMPASS_DEC, 0.2746 rad, is in the log): the
+/// heading stage uses every sample, and puts the offset on the AHRS yaw that the two really
+/// differ by. pymavlink, tilt-compensating the same samples, finds the magnetometer 17.73 deg
+/// below ATTITUDE without the declination (sd 2.76 deg over the log): -2.0 deg with it.
+#[test]
+fn the_real_tlog_s_magnetometer_heading_agrees_with_its_ahrs_to_the_declination() {
+    use oislam::slam::compass::{HeadingConfig, HeadingSource};
+    use oislam::slam::driver::{NoClock, SlamConfig};
+    use oislam::slam::offline::Feeder;
+    let Some(path) = common::shared_data("tlog/bluerov2-surface-ardusub-4.1.1.tlog") else { return };
+    let heading = HeadingConfig { source: HeadingSource::Magnetometer, ..Default::default() };
+    let mut feeder = Feeder::new(SlamConfig { heading, ..Default::default() }, Box::new(NoClock));
+    let mut tlog = TlogReader::default();
+    tlog.push(&std::fs::read(&path).unwrap());
+    tlog.end();
+    while let Some((t_us, frame)) = tlog.next_entry() {
+        feeder.feed(Stream::Mavlink, t_us * 1000, &frame);
+    }
+    let c = feeder.finish(Vec::new()).compass;
+    eprintln!("{c:?}");
+    assert_eq!(c.magnetometer_samples, 528, "{c:?}");
+    assert!(c.fused >= 500 && c.disturbed == 0, "{c:?}");
+    assert!((c.offset_deg + 2.0).abs() < 3.0, "{c:?}");
+}

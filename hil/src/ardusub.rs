@@ -19,10 +19,10 @@ use mavlink::dialects::ardupilotmega as mav;
 /// ArduSub's default stream rates for a GCS link (Hz), before anyone asks.
 fn default_rate_hz(message_id: u32) -> f64 {
     match message_id {
-        30 => 10.0,       // ATTITUDE (EXTRA1)
-        116 | 137 => 2.0, // SCALED_IMU2, SCALED_PRESSURE2 (RAW_SENS)
-        2 => 1.0,         // SYSTEM_TIME
-        193 => 1.0,       // EKF_STATUS_REPORT (EXTRA3)
+        30 => 10.0,            // ATTITUDE (EXTRA1)
+        27 | 116 | 137 => 2.0, // RAW_IMU, SCALED_IMU2, SCALED_PRESSURE2 (RAW_SENS)
+        2 => 1.0,              // SYSTEM_TIME
+        193 => 1.0,            // EKF_STATUS_REPORT (EXTRA3)
         _ => 0.0,
     }
 }
@@ -31,6 +31,7 @@ fn message_id_of(sample: &TelemetrySample) -> Option<u32> {
     match sample {
         TelemetrySample::Attitude(_) => Some(30),
         TelemetrySample::Imu(_) => Some(116),
+        TelemetrySample::Magnetometer(_) => Some(27),
         TelemetrySample::Pressure(_) => Some(137),
         TelemetrySample::SystemTime { .. } => Some(2),
         TelemetrySample::Heartbeat { .. } | TelemetrySample::Dvl(_) => None,

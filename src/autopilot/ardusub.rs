@@ -1,6 +1,6 @@
 //! Encoding of samples into MAVLink 2 frames exactly as a BlueOS vehicle delivers them: the
-//! autopilot (sysid 1, compid 1) sends HEARTBEAT, SYSTEM_TIME, ATTITUDE, SCALED_IMU2 and
-//! SCALED_PRESSURE2; the Water Linked DVL extension posts VISION_POSITION_DELTA through
+//! autopilot (sysid 1, compid 1) sends HEARTBEAT, SYSTEM_TIME, ATTITUDE, SCALED_IMU2, RAW_IMU
+//! (its magnetometer) and SCALED_PRESSURE2; the Water Linked DVL extension posts VISION_POSITION_DELTA through
 //! mavlink2rest with sysid 255, compid 0, `time_usec` 0 and the DVL's own interval.
 
 use super::samples::TelemetrySample;
@@ -95,6 +95,16 @@ impl MavlinkEncoder {
                     ymag: 0,
                     zmag: 0,
                     temperature: 3500,
+                }),
+            ),
+            TelemetrySample::Magnetometer(m) => (
+                ap,
+                mav::MavMessage::RAW_IMU(mav::RAW_IMU_DATA {
+                    time_usec: (m.time_boot_s.max(0.0) * 1e6).round() as u64,
+                    xmag: sat_i16(m.field[0] * 1e3),
+                    ymag: sat_i16(m.field[1] * 1e3),
+                    zmag: sat_i16(m.field[2] * 1e3),
+                    ..Default::default()
                 }),
             ),
             TelemetrySample::Pressure(p) => (

@@ -2,7 +2,7 @@
 //! the conversion of ArduSub's messages back into samples. Resynchronises after garbage; a
 //! frame whose checksum fails costs one byte, not the stream.
 
-use super::samples::{AttitudeSample, DvlSample, ImuSample, PressureSample, TelemetrySample};
+use super::samples::{AttitudeSample, DvlSample, ImuSample, MagnetometerSample, PressureSample, TelemetrySample};
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MavHeader, MavlinkReader};
 
@@ -135,6 +135,11 @@ pub fn sample_of(message: &MavMessage) -> Option<TelemetrySample> {
             time_boot_s: s(m.time_boot_ms),
             accel: [m.xacc, m.yacc, m.zacc].map(|v| v as f64 * G / 1e3),
             gyro: [m.xgyro, m.ygyro, m.zgyro].map(|v| v as f64 / 1e3),
+        }),
+        // ArduPilot's RAW_IMU: boot time in microseconds, the calibrated field in milligauss.
+        MavMessage::RAW_IMU(m) => TelemetrySample::Magnetometer(MagnetometerSample {
+            time_boot_s: m.time_usec as f64 * 1e-6,
+            field: [m.xmag, m.ymag, m.zmag].map(|v| v as f64 / 1e3),
         }),
         MavMessage::SCALED_PRESSURE2(m) => TelemetrySample::Pressure(PressureSample {
             time_boot_s: s(m.time_boot_ms),

@@ -21,6 +21,13 @@ pub struct ImuSample {
     pub gyro: [f64; 3],
 }
 
+/// RAW_IMU's magnetometer: the calibrated field, gauss, body FRD.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MagnetometerSample {
+    pub time_boot_s: f64,
+    pub field: [f64; 3],
+}
+
 /// SCALED_PRESSURE2 from the Bar30: absolute pressure (Pa) and water temperature (deg C).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PressureSample {
@@ -49,6 +56,7 @@ pub enum TelemetrySample {
     SystemTime { time_boot_s: f64, unix_time_us: u64 },
     Attitude(AttitudeSample),
     Imu(ImuSample),
+    Magnetometer(MagnetometerSample),
     Pressure(PressureSample),
     Dvl(DvlSample),
 }

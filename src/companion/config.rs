@@ -42,6 +42,8 @@ pub struct AutopilotConfig {
     pub attitude_rate_hz: f64,
     pub imu_rate_hz: f64,
     pub pressure_rate_hz: f64,
+    /// RAW_IMU, asked only when the SLAM's heading comes from the magnetometer.
+    pub magnetometer_rate_hz: f64,
 }
 
 impl Default for AutopilotConfig {
@@ -57,6 +59,7 @@ impl Default for AutopilotConfig {
             attitude_rate_hz: 25.0,
             imu_rate_hz: 25.0,
             pressure_rate_hz: 10.0,
+            magnetometer_rate_hz: 10.0,
         }
     }
 }
@@ -279,6 +282,7 @@ impl CompanionConfig {
             ("attitude_rate_hz", a.attitude_rate_hz),
             ("imu_rate_hz", a.imu_rate_hz),
             ("pressure_rate_hz", a.pressure_rate_hz),
+            ("magnetometer_rate_hz", a.magnetometer_rate_hz),
         ] {
             need(&mut p, (0.5..=100.0).contains(&v), format!("autopilot.{k}: {v} Hz is outside 0.5..=100"));
         }

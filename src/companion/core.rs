@@ -13,6 +13,7 @@ use crate::geometry::{Mat3, Point2, Pose2, Tangent};
 use crate::overhead::Georeference;
 use crate::overhead::OverheadSource;
 use crate::record::Stream;
+use crate::slam::compass::HeadingSource;
 use crate::slam::driver::StageClock;
 use crate::slam::offline::{Feeder, MapAiding, OfflineRun};
 use crate::sonar::protocol::StatusMessage;
@@ -80,7 +81,8 @@ impl Companion {
         if let Some(m) = &config.map {
             feeder.slam.set_initial_fix(m.initial_fix());
         }
-        let mut session = AutopilotSession::new(config.autopilot.clone(), map);
+        let magnetometer = config.slam.heading.source == HeadingSource::Magnetometer;
+        let mut session = AutopilotSession::new(config.autopilot.clone(), map, magnetometer);
         let arm = &config.slam.dead_reckoning;
         session.lever_arm = (arm.dvl_x_m, arm.dvl_y_m);
         Self {

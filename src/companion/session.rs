@@ -160,7 +160,8 @@ fn ns(t: f64) -> i64 {
 }
 
 impl AutopilotSession {
-    pub fn new(config: AutopilotConfig, map_origin: Option<Georeference>) -> Self {
+    /// `magnetometer`: the SLAM's heading needs RAW_IMU too.
+    pub fn new(config: AutopilotConfig, map_origin: Option<Georeference>, magnetometer: bool) -> Self {
         let (pid, pname) = pressure_message(config.pressure_instance);
         let stream = |message_id, name, rate_hz| RequestedStream {
             message_id,
@@ -173,11 +174,14 @@ impl AutopilotSession {
             seen: 0,
             span: None,
         };
-        let streams = vec![
+        let mut streams = vec![
             stream(30, "ATTITUDE", config.attitude_rate_hz),
             stream(116, "SCALED_IMU2", config.imu_rate_hz),
             stream(pid, pname, config.pressure_rate_hz),
         ];
+        if magnetometer {
+            streams.push(stream(27, "RAW_IMU", config.magnetometer_rate_hz));
+        }
         Self {
             config,
             map_origin,
@@ -548,7 +552,7 @@ mod tests {
 
     #[test]
     fn finds_the_autopilot_asks_for_streams_and_sets_the_origin_once() {
-        let mut s = AutopilotSession::new(AutopilotConfig::default(), Some(map()));
+        let mut s = AutopilotSession::new(AutopilotConfig::default(), Some(map()), false);
         // Heartbeat from the start; nothing else before the autopilot is heard.
         assert!(matches!(s.poll(0.0)[..], [mav::MavMessage::HEARTBEAT(_)]));
         let (h, hb) = autopilot_heartbeat();
@@ -556,6 +560,10 @@ mod tests {
         let out = s.poll(0.5);
         assert_eq!(intervals(&out), vec![(30, 40_000.0), (116, 40_000.0), (137, 100_000.0)]);
         assert!(out.iter().any(|m| matches!(m, mav::MavMessage::TIMESYNC(t) if t.tc1 == 0)));
+        // With the heading from the magnetometer, RAW_IMU is asked too.
+        let mut m = AutopilotSession::new(AutopilotConfig::default(), Some(map()), true);
+        m.handle(0.5, &h, &hb);
+        assert_eq!(intervals(&m.poll(0.5)).last(), Some(&(27, 100_000.0)));
         assert!(out.iter().any(
             |m| matches!(m, mav::MavMessage::COMMAND_LONG(c) if c.command == mav::MavCmd::MAV_CMD_REQUEST_MESSAGE && c.param1 == 49.0)
         ));
@@ -590,7 +598,7 @@ mod tests {
 
     #[test]
     fn adopts_an_existing_origin_and_re_requests_slow_streams() {
-        let mut s = AutopilotSession::new(AutopilotConfig::default(), Some(map()));
+        let mut s = AutopilotSession::new(AutopilotConfig::default(), Some(map()), false);
         let (h, hb) = autopilot_heartbeat();
         s.handle(0.0, &h, &hb);
         s.poll(0.0);
@@ -618,7 +626,7 @@ mod tests {
 
     #[test]
     fn a_lost_heartbeat_keeps_the_origin_a_reboot_clears_it_and_a_refused_set_asks_again() {
-        let mut s = AutopilotSession::new(AutopilotConfig::default(), Some(map()));
+        let mut s = AutopilotSession::new(AutopilotConfig::default(), Some(map()), false);
         let (h, hb) = autopilot_heartbeat();
         let att = |ms| mav::MavMessage::ATTITUDE(mav::ATTITUDE_DATA { time_boot_ms: ms, ..Default::default() });
         s.handle(0.0, &h, &hb);
@@ -654,7 +662,7 @@ mod tests {
 
     #[test]
     fn answers_timesync_and_measures_the_offset() {
-        let mut s = AutopilotSession::new(AutopilotConfig::default(), None);
+        let mut s = AutopilotSession::new(AutopilotConfig::default(), None, false);
         let (h, hb) = autopilot_heartbeat();
         s.handle(0.0, &h, &hb);
         let ts1 = s
@@ -682,7 +690,7 @@ mod tests {
 
     #[test]
     fn status_texts_are_rate_limited_and_not_repeated() {
-        let mut s = AutopilotSession::new(AutopilotConfig::default(), None);
+        let mut s = AutopilotSession::new(AutopilotConfig::default(), None, false);
         let (h, hb) = autopilot_heartbeat();
         s.handle(0.0, &h, &hb);
         for _ in 0..5 {

@@ -129,6 +129,8 @@ pub struct SlamConfig {
     pub cfar: CfarConfig,
     pub projection: ProjectionConfig,
     pub dead_reckoning: DeadReckoningConfig,
+    /// Which heading dead reckoning turns the DVL with.
+    pub heading: super::compass::HeadingConfig,
     pub keyframe: KeyframeConfig,
     pub icp: IcpConfig,
     pub ssm: SsmConfig,

@@ -2,6 +2,7 @@
 //! matching, PCM), the SE(2) back end, and the driver that owns the state.
 
 pub mod cfar;
+pub mod compass;
 pub mod dead_reckoning;
 pub mod driver;
 pub mod g2o;

@@ -6,6 +6,7 @@
 //! their start time, each put on that clock by their quickest recent arrival (less, for pings,
 //! the two-way travel to the set range and the transfer at 100 Mbit/s).
 
+use super::compass::{CompassHeading, CompassStats, HeadingSource};
 use super::driver::{InitialFix, Slam, SlamConfig, StageClock};
 use crate::autopilot::TelemetrySample;
 use crate::autopilot::intake::{AutopilotClock, MavlinkFramer, sample_of};
@@ -35,6 +36,7 @@ pub struct OfflineRun {
     pub overhead: Option<OverheadStats>,
     /// What came of each keyframe's query, in keyframe order.
     pub overhead_outcomes: Vec<OverheadOutcome>,
+    pub compass: CompassStats,
 }
 
 /// What anchors a run in the map frame: the initial fix, and the overhead map whose factors
@@ -192,6 +194,7 @@ impl DeviceClock {
 /// the driver, shared by recordings and by in-process missions.
 pub struct Feeder {
     pub slam: Slam,
+    pub compass: CompassHeading,
     mavlink: MavlinkFramer,
     oculus: Framer,
     clock: AutopilotClock,
@@ -222,6 +225,7 @@ pub struct Feeder {
 impl Feeder {
     pub fn new(config: SlamConfig, clock: Box<dyn StageClock>) -> Self {
         Self {
+            compass: CompassHeading::new(config.heading),
             slam: Slam::new(config, clock),
             mavlink: MavlinkFramer::new(),
             oculus: Framer::new(),
@@ -308,8 +312,10 @@ impl Feeder {
                         Some(TelemetrySample::Dvl(_)) if link == LinkEvent::Late => self.dvl_late += 1,
                         Some(TelemetrySample::Attitude(a)) => {
                             let t = self.clock.observe(a.time_boot_s, arrival);
-                            self.slam.add_attitude(t, a.yaw, a.yaw_rate)
+                            let yaw = self.compass.add_attitude(a.time_boot_s, a.roll, a.pitch, a.yaw, a.yaw_rate);
+                            self.slam.add_attitude(t, yaw, a.yaw_rate)
                         }
+                        Some(TelemetrySample::Magnetometer(m)) => self.compass.add_magnetometer(m.time_boot_s, m.field),
                         Some(TelemetrySample::Dvl(d)) => {
                             // Reports lost on the link took their displacement with them: the
                             // vehicle is taken to have kept this report's velocity over them.
@@ -331,12 +337,19 @@ impl Feeder {
                                 self.dead_reckoning.push(t, p);
                             }
                         }
-                        _ => {
-                            if let MavMessage::VISION_SPEED_ESTIMATE(v) = &m {
+                        _ => match &m {
+                            MavMessage::VISION_SPEED_ESTIMATE(v) => {
                                 let t = self.clock.at(arrival);
                                 self.speed_estimate(t, [v.x as f64, v.y as f64]);
                             }
-                        }
+                            // The preflight check asks for it: the compass's declination.
+                            MavMessage::PARAM_VALUE(p)
+                                if p.param_id.to_str().is_ok_and(|n| n.trim_end_matches('\0') == "COMPASS_DEC") =>
+                            {
+                                self.compass.set_autopilot_declination(p.param_value as f64)
+                            }
+                            _ => {}
+                        },
                     }
                     fed.messages.push((header, m));
                     self.release_pings(made, false);
@@ -470,6 +483,13 @@ impl Feeder {
                 dr.rejected_non_finite, dr.rejected_out_of_order
             ));
         }
+        let c = self.compass.stats;
+        if self.slam.config().heading.source == HeadingSource::Magnetometer && c.fused == 0 {
+            warnings.push(format!(
+                "the heading was to follow the magnetometer, but none of {} RAW_IMU samples could be used ({} without a declination, {} without an attitude near them): dead reckoning used the AHRS yaw",
+                c.magnetometer_samples, c.without_declination, c.without_attitude
+            ));
+        }
         // The last keyframe's outcome has no next keyframe to enter at: counted, not used.
         let mut outcomes = self.overhead_outcomes;
         let overhead = self.overhead.map(|(mut worker, mut stats)| {
@@ -489,6 +509,7 @@ impl Feeder {
             slam: self.slam,
             truth: self.truth,
             dead_reckoning: self.dead_reckoning,
+            compass: c,
             warnings,
         }
     }

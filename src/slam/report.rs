@@ -18,6 +18,8 @@ pub struct SlamReport {
     pub mavlink_skipped_bytes: u64,
     pub stats: super::driver::SlamStats,
     pub dead_reckoning_stats: super::dead_reckoning::DeadReckoningStats,
+    /// The heading's magnetometer samples, and the offset they put on the AHRS yaw.
+    pub compass: super::compass::CompassStats,
     pub warnings: Vec<String>,
     /// Against the recording's ground truth, when it has one.
     pub dead_reckoning_metrics: Option<Metrics>,
@@ -65,6 +67,7 @@ pub fn report(run: &OfflineRun, recording: &Path, wall_time_s: f64) -> SlamRepor
         mavlink_skipped_bytes: run.mavlink_skipped_bytes,
         stats: run.slam.stats.clone(),
         dead_reckoning_stats: run.slam.dead_reckoning.stats,
+        compass: run.compass,
         warnings: run.warnings.clone(),
         dead_reckoning_metrics: has_truth
             .then(|| evaluate(&run.dead_reckoning_at_keyframes(), &run.truth).ok())
