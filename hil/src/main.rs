@@ -13,7 +13,7 @@ use oislam_hil::ardusub::parse_params;
 use oislam_hil::faults::FaultScenario;
 use oislam_hil::oculus::{Endpoints, SonarEmulator};
 use oislam_hil::serve::{ServeOptions, ServeReport, ServeSockets, serve};
-use oislam_hil::sitl::FollowOptions;
+use oislam_hil::sitl::{FollowOptions, TrackRow};
 use std::net::{SocketAddr, TcpListener, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -274,13 +274,15 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(path) = &companion_config {
                 let at = |p: u16| SocketAddr::from(([127, 0, 0, 1], p));
                 let endpoints = (at(5760), at(52100), at(52102));
-                // EKF3 fuses oislam's positions and velocities, so the ATTITUDE heading oislam
-                // dead-reckons with is not independent of what oislam sends: no compass of its
-                // own to calibrate a bias of. With the bias in the graph SITL's heading error
-                // went from +4.9 to +8.8 deg in the 100 s test (docs/results.md); here the
-                // heading stays a plain factor.
+                // EKF3 fuses oislam's positions and velocities, so its ATTITUDE heading is not
+                // independent of what oislam sends: dead-reckoned with, it wandered 10 deg off
+                // over the route. The magnetometer (RAW_IMU, with SITL's COMPASS_DEC) is a
+                // compass EKF3 has not touched; the heading follows it (docs/results.md). The
+                // heading stays a plain factor: with the bias in the graph SITL's heading error
+                // went from +4.9 to +8.8 deg in the 100 s test.
                 let text = companion_config_text(path, &world, &trajectory, mission.seed, endpoints)?
-                    + "\n[slam.noise]\nheading_sigma_deg = 3.0\nheading_bias_sigma_deg = 0.0\n";
+                    + "\n[slam.noise]\nheading_sigma_deg = 3.0\nheading_bias_sigma_deg = 0.0\n"
+                    + "\n[slam.heading]\nsource = \"magnetometer\"\n";
                 std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
             }
             let start = Vehicle::new(&trajectory, VehicleLimits::default()).state;
@@ -315,6 +317,10 @@ fn run(cli: Cli) -> Result<()> {
                 .with_context(|| format!("following SITL at {sitl}"))?;
                 std::fs::write(&report, serde_json::to_string_pretty(&r)?)
                     .with_context(|| format!("writing {}", report.display()))?;
+                let track = report.with_extension("track.csv");
+                let csv = std::iter::once(TrackRow::CSV_HEADER.to_string()).chain(r.track.iter().map(TrackRow::csv));
+                std::fs::write(&track, csv.collect::<String>())
+                    .with_context(|| format!("writing {}", track.display()))?;
                 println!(
                     "{:.0} s ({}): {} SIM_STATE, {} pings, {} DVL reports; EKF3 on external nav at {:?} s, armed at {:?} s after {} attempts",
                     r.wall_s,
@@ -338,13 +344,15 @@ fn run(cli: Cli) -> Result<()> {
                     r.cross_track_max_m
                 );
                 println!(
-                    "EKF3 {:.2} m from the truth ({} positions), oislam {:.2} m ({} estimates); ATTITUDE yaw {:+.2} deg off SIM_STATE's on average ({:.2} deg mean absolute), SIM_STATE's yaw {:+.2} deg off its course; {} EKF3 lane switches",
+                    "EKF3 {:.2} m from the truth ({} positions), oislam {:.2} m ({} estimates); ATTITUDE yaw {:+.2} deg off SIM_STATE's on average ({:.2} deg mean absolute), oislam's {:+.2} ({:.2}), SIM_STATE's yaw {:+.2} deg off its course; {} EKF3 lane switches",
                     r.ekf_error_mean_m,
                     r.ekf_positions,
                     r.estimate_error_mean_m,
                     r.estimates,
                     r.attitude_yaw_bias_deg,
                     r.attitude_yaw_error_mean_deg,
+                    r.estimate_yaw_bias_deg,
+                    r.estimate_yaw_error_mean_deg,
                     r.sim_yaw_minus_course_deg,
                     r.ekf_lane_switches
                 );

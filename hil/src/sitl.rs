@@ -31,6 +31,28 @@ const SUB_GUIDED: u32 = 4;
 /// The follower speaks as a ground station (ArduPilot takes commands from SYSID_MYGCS).
 const GCS: (u8, u8) = (255, 190);
 
+/// The run twice a second: SITL's truth, EKF3's position, oislam's latest estimate and the
+/// ATTITUDE yaw (NED metres from the map's origin, radians).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TrackRow {
+    pub t: f64,
+    pub truth: [f64; 3],
+    pub ekf: [f64; 2],
+    pub estimate: [f64; 3],
+    pub attitude_yaw: f64,
+}
+
+impl TrackRow {
+    pub const CSV_HEADER: &str = "t,true_north,true_east,true_yaw,ekf_north,ekf_east,north,east,yaw,attitude_yaw\n";
+
+    pub fn csv(&self) -> String {
+        let [a, b, c] = self.truth;
+        let [d, e] = self.ekf;
+        let [f, g, h] = self.estimate;
+        format!("{:.2},{a:.3},{b:.3},{c:.4},{d:.3},{e:.3},{f:.3},{g:.3},{h:.4},{:.4}\n", self.t, self.attitude_yaw)
+    }
+}
+
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct FollowReport {
     pub wall_s: f64,
@@ -71,6 +93,9 @@ pub struct FollowReport {
     /// and mean absolute, degrees.
     pub attitude_yaw_bias_deg: f64,
     pub attitude_yaw_error_mean_deg: f64,
+    /// oislam's estimated yaw (VISION_POSITION_ESTIMATE) against SIM_STATE's, the same way.
+    pub estimate_yaw_bias_deg: f64,
+    pub estimate_yaw_error_mean_deg: f64,
     /// SIM_STATE's yaw against its own course over ground (atan2 of ve, vn) while moving faster
     /// than 0.3 m/s, mean signed, degrees: which of the two headings agrees with the motion.
     pub sim_yaw_minus_course_deg: f64,
@@ -78,6 +103,9 @@ pub struct FollowReport {
     pub status_texts: Vec<String>,
     /// What of `tests/sitl.rs`'s bar the run failed (`failures()`, empty when it flew).
     pub failures: Vec<String>,
+    /// Written beside the report as CSV, not into it.
+    #[serde(skip)]
+    pub track: Vec<TrackRow>,
 }
 
 impl FollowReport {
@@ -213,8 +241,11 @@ pub fn follow(
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut state: Option<VehicleState> = None;
     let mut truth_ned: Option<Point2> = None;
-    let (mut true_yaw, mut yaw_errors): (Option<f64>, Vec<f64>) = (None, Vec::new());
+    let (mut true_yaw, mut yaw_errors, mut estimate_yaw_errors): (Option<f64>, Vec<f64>, Vec<f64>) =
+        (None, Vec::new(), Vec::new());
     let mut crab = Vec::new();
+    let mut row =
+        TrackRow { ekf: [f64::NAN; 2], estimate: [f64::NAN; 3], attitude_yaw: f64::NAN, ..TrackRow::default() };
     // The carrot's station along the route, tracked continuously.
     let mut carrot_station = 0.0;
     let mut samples = Vec::new();
@@ -271,8 +302,12 @@ pub fn follow(
                 mav::MavMessage::SIM_STATE(s) => {
                     report.sim_states += 1;
                     let v = vehicle_state(&world, &s, t);
-                    truth_ned = Some(world.georef.geodetic_to_ned(s.lat_int as f64 * 1e-7, s.lon_int as f64 * 1e-7));
+                    let ned = world.georef.geodetic_to_ned(s.lat_int as f64 * 1e-7, s.lon_int as f64 * 1e-7);
+                    truth_ned = Some(ned);
                     true_yaw = Some(s.yaw as f64);
+                    if report.track.last().is_none_or(|r| t - r.t >= 0.5) {
+                        report.track.push(TrackRow { t, truth: [ned.x, ned.y, s.yaw as f64], ..row });
+                    }
                     if (s.vn as f64).hypot(s.ve as f64) > 0.3 {
                         let d = s.yaw as f64 - (s.ve as f64).atan2(s.vn as f64);
                         crab.push(d.sin().atan2(d.cos()).to_degrees());
@@ -299,18 +334,25 @@ pub fn follow(
                         report.ekf_positions += 1;
                         ekf_errors.push(Point2::new(p.x as f64, p.y as f64).distance(tr));
                     }
+                    row.ekf = [p.x as f64, p.y as f64];
                 }
                 mav::MavMessage::ATTITUDE(a) if header.system_id == target as u32 => {
                     if let Some(y) = true_yaw {
                         let d = a.yaw as f64 - y;
                         yaw_errors.push(d.sin().atan2(d.cos()).to_degrees());
                     }
+                    row.attitude_yaw = a.yaw as f64;
                 }
                 mav::MavMessage::VISION_POSITION_ESTIMATE(v) => {
                     if let Some(tr) = truth_ned {
                         report.estimates += 1;
                         estimate_errors.push(Point2::new(v.x as f64, v.y as f64).distance(tr));
                     }
+                    if let Some(y) = true_yaw {
+                        let d = v.yaw as f64 - y;
+                        estimate_yaw_errors.push(d.sin().atan2(d.cos()).to_degrees());
+                    }
+                    row.estimate = [v.x as f64, v.y as f64, v.yaw as f64];
                 }
                 mav::MavMessage::STATUSTEXT(s) => {
                     let text = s.text.to_str().unwrap_or("").to_string();
@@ -409,6 +451,8 @@ pub fn follow(
     report.attitude_yaw_bias_deg = mean(&yaw_errors);
     report.sim_yaw_minus_course_deg = mean(&crab);
     report.attitude_yaw_error_mean_deg = mean(&yaw_errors.iter().map(|e| e.abs()).collect::<Vec<_>>());
+    report.estimate_yaw_bias_deg = mean(&estimate_yaw_errors);
+    report.estimate_yaw_error_mean_deg = mean(&estimate_yaw_errors.iter().map(|e| e.abs()).collect::<Vec<_>>());
     if let Some(armed) = report.armed_s {
         let flown = report.wall_s - armed;
         report.planned_m = carrot_station;

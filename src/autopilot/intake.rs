@@ -272,6 +272,19 @@ mod tests {
         assert!(matches!(got[0], TelemetrySample::Attitude(a) if (a.yaw - 1.0).abs() < 1e-6 && a.time_boot_s == 12.5));
         assert!(f.skipped_bytes > 0);
     }
+
+    #[test]
+    fn raw_imu_carries_the_magnetometer_in_milligauss_on_the_boot_clock() {
+        let mag =
+            TelemetrySample::Magnetometer(MagnetometerSample { time_boot_s: 81.25, field: [0.215, -0.031, 0.402] });
+        let mut f = MavlinkFramer::new();
+        f.push(&MavlinkEncoder::new().encode(&mag));
+        let (_, m) = f.next_message().unwrap();
+        assert!(
+            matches!(m, MavMessage::RAW_IMU(ref r) if (r.time_usec, r.xmag, r.ymag, r.zmag) == (81_250_000, 215, -31, 402))
+        );
+        assert_eq!(sample_of(&m), Some(mag));
+    }
 }
 
 #[cfg(test)]
