@@ -133,10 +133,10 @@ fn ardusub_sitl_flies_the_route_on_oislam() {
     // The pilot flies it: armed in GUIDED only after EKF3 took the estimates, along the route at
     // the carrot's pace, at depth. `FollowReport::failures` (whose unit test shows that a vehicle
     // that never armed, or crept, fails it) holds the full bar: 90 % of the planned distance and
-    // a cross-track mean of 1 m and depth within 0.3 m. SITL's vehicle does not meet those yet
-    // (it ends 2-4 m off the route, 1-10 % behind the carrot, and one run in three held depth
-    // only to 0.66 m; docs/results.md), so they are held here at 80 %, 5 m and 1 m: a
-    // regression bound, not the target.
+    // a cross-track mean of 1 m and depth within 0.3 m. In 100 s SITL's vehicle does not meet
+    // the cross-track bar yet (1.15 m with the heading from the magnetometer, 1.6-4 m before;
+    // one run in three held depth only to 0.66 m; docs/results.md), so they are held here at
+    // 80 %, 5 m and 1 m: a regression bound, not the target.
     let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
     let (ekf, armed) = (f("ekf_external_nav_s"), f("armed_s"));
     assert!(ekf <= armed, "never armed after EKF3 took the estimates: {r:#}");
