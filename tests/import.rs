@@ -310,9 +310,10 @@ mod damaged_tlogs {
 
 /// The real tlog's magnetometer (RAW_IMU, 2 Hz) against its AHRS (ATTITUDE), with the
 /// declination the autopilot itself answered (its COMPASS_DEC, 0.2746 rad, is in the log): the
-/// heading stage uses every sample, and puts the offset on the AHRS yaw that the two really
-/// differ by. pymavlink, tilt-compensating the same samples, finds the magnetometer 17.73 deg
-/// below ATTITUDE without the declination (sd 2.76 deg over the log): -2.0 deg with it.
+/// heading stage uses every sample, tilt-compensated with RAW_IMU's own accelerometer, and puts
+/// the offset on the AHRS yaw that the two really differ by. pymavlink, tilt-compensating the
+/// same samples the same way, finds the magnetometer 17.2 deg below ATTITUDE without the
+/// declination (sd 3.2 deg over the log, at the surface in waves): -1.5 deg with it.
 #[test]
 fn the_real_tlog_s_magnetometer_heading_agrees_with_its_ahrs_to_the_declination() {
     use oislam::slam::compass::{HeadingConfig, HeadingSource};
@@ -331,5 +332,5 @@ fn the_real_tlog_s_magnetometer_heading_agrees_with_its_ahrs_to_the_declination(
     eprintln!("{c:?}");
     assert_eq!(c.magnetometer_samples, 528, "{c:?}");
     assert!(c.fused >= 500 && c.disturbed == 0, "{c:?}");
-    assert!((c.offset_deg + 2.0).abs() < 3.0, "{c:?}");
+    assert!(c.tilt_from_ahrs == 0 && (c.offset_deg + 1.5).abs() < 3.0, "{c:?}");
 }

@@ -31,7 +31,7 @@ fn message_id_of(sample: &TelemetrySample) -> Option<u32> {
     match sample {
         TelemetrySample::Attitude(_) => Some(30),
         TelemetrySample::Imu(_) => Some(116),
-        TelemetrySample::Magnetometer(_) => Some(27),
+        TelemetrySample::RawImu(_) => Some(27),
         TelemetrySample::Pressure(_) => Some(137),
         TelemetrySample::SystemTime { .. } => Some(2),
         TelemetrySample::Heartbeat { .. } | TelemetrySample::Dvl(_) => None,

@@ -97,10 +97,13 @@ impl MavlinkEncoder {
                     temperature: 3500,
                 }),
             ),
-            TelemetrySample::Magnetometer(m) => (
+            TelemetrySample::RawImu(m) => (
                 ap,
                 mav::MavMessage::RAW_IMU(mav::RAW_IMU_DATA {
                     time_usec: (m.time_boot_s.max(0.0) * 1e6).round() as u64,
+                    xacc: sat_i16(m.accel[0] / G * 1e3),
+                    yacc: sat_i16(m.accel[1] / G * 1e3),
+                    zacc: sat_i16(m.accel[2] / G * 1e3),
                     xmag: sat_i16(m.field[0] * 1e3),
                     ymag: sat_i16(m.field[1] * 1e3),
                     zmag: sat_i16(m.field[2] * 1e3),

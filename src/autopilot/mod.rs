@@ -7,4 +7,4 @@ pub mod output;
 mod samples;
 
 pub use ardusub::{DVL_COMPID, DVL_SYSID, MavlinkEncoder};
-pub use samples::{AttitudeSample, DvlSample, ImuSample, MagnetometerSample, PressureSample, TelemetrySample};
+pub use samples::{AttitudeSample, DvlSample, ImuSample, PressureSample, RawImuSample, TelemetrySample};

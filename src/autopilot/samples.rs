@@ -21,10 +21,12 @@ pub struct ImuSample {
     pub gyro: [f64; 3],
 }
 
-/// RAW_IMU's magnetometer: the calibrated field, gauss, body FRD.
+/// RAW_IMU: the first IMU's specific force (m/s^2) and the calibrated magnetic field (gauss),
+/// body FRD. (Some vehicles send SCALED_IMU2 as zeros; RAW_IMU is the first IMU's.)
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MagnetometerSample {
+pub struct RawImuSample {
     pub time_boot_s: f64,
+    pub accel: [f64; 3],
     pub field: [f64; 3],
 }
 
@@ -56,7 +58,7 @@ pub enum TelemetrySample {
     SystemTime { time_boot_s: f64, unix_time_us: u64 },
     Attitude(AttitudeSample),
     Imu(ImuSample),
-    Magnetometer(MagnetometerSample),
+    RawImu(RawImuSample),
     Pressure(PressureSample),
     Dvl(DvlSample),
 }

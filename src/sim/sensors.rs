@@ -150,7 +150,8 @@ impl Sensors {
                     accel: [
                         s.accel.x + m.accel_sigma * gauss(&mut self.rng),
                         s.accel.y + m.accel_sigma * gauss(&mut self.rng),
-                        9.80665 + m.accel_sigma * gauss(&mut self.rng),
+                        // Specific force, as ArduPilot reports it: -g on z when level.
+                        -9.80665 + m.accel_sigma * gauss(&mut self.rng),
                     ],
                     gyro: [
                         m.gyro_sigma * gauss(&mut self.rng),

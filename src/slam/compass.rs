@@ -5,10 +5,16 @@
 //! navigation), its yaw is no longer independent of ours. In ArduSub SITL it swung up to 9 deg
 //! off the truth while arming and diving and wandered by 10 deg over a route, and a companion
 //! that dead-reckons with it follows it. The magnetometer (RAW_IMU, tilt-compensated with the
-//! AHRS roll and pitch, plus the site's declination) is a compass EKF3 has not touched. It is
+//! gravity's direction, plus the site's declination) is a compass EKF3 has not touched. It is
 //! noisy from sample to sample, so it only sets the slow part: the heading is the AHRS yaw plus
 //! an offset that follows (magnetometer heading - AHRS yaw) with a time constant of tens of
 //! seconds. The gyro-driven AHRS keeps the turns; the magnetometer keeps the heading.
+//!
+//! The tilt comes from the accelerometer (RAW_IMU's specific force, smoothed: at an ROV's
+//! accelerations it points along gravity to a fraction of a degree), not from the AHRS. In SITL
+//! EKF3's pitch sat 1 deg off for the first 90 s of flight, and at an inclination of 66 deg
+//! that turned the magnetometer's heading by 2-4 deg; with the accelerometer's tilt it was
+//! within 0.2 deg (docs/results.md). Without IMU samples the AHRS's roll and pitch stand in.
 
 use crate::geometry::wrap_angle;
 use serde::{Deserialize, Serialize};
@@ -35,11 +41,19 @@ pub struct HeadingConfig {
     /// A magnetometer heading this far (degrees) from the filtered one is a disturbance (steel
     /// nearby, a thruster at full power) and is skipped.
     pub max_innovation_deg: f64,
+    /// Smoothing of the accelerometer's specific force for the tilt, seconds.
+    pub tilt_smoothing_s: f64,
 }
 
 impl Default for HeadingConfig {
     fn default() -> Self {
-        Self { source: HeadingSource::Ahrs, declination_deg: None, time_constant_s: 20.0, max_innovation_deg: 30.0 }
+        Self {
+            source: HeadingSource::Ahrs,
+            declination_deg: None,
+            time_constant_s: 20.0,
+            max_innovation_deg: 30.0,
+            tilt_smoothing_s: 1.0,
+        }
     }
 }
 
@@ -54,6 +68,8 @@ pub struct CompassStats {
     pub without_attitude: u64,
     pub degenerate: u64,
     pub disturbed: u64,
+    /// Tilt-compensated with the AHRS's roll and pitch for want of accelerometer samples.
+    pub tilt_from_ahrs: u64,
     /// The last offset (degrees) the magnetometer put on the AHRS yaw.
     pub offset_deg: f64,
 }
@@ -68,8 +84,15 @@ struct Attitude {
     yaw_rate: f64,
 }
 
-/// An AHRS sample and the magnetometer farther apart than this are not compared.
+/// An AHRS or accelerometer sample farther than this from the magnetometer's is not used with it.
 const MAX_ATTITUDE_AGE_S: f64 = 0.2;
+
+/// Body FRD specific force (m/s^2) to roll and pitch: at rest it is (0, 0, -g) when level.
+fn tilt_of(f: [f64; 3]) -> Option<(f64, f64)> {
+    let [x, y, z] = f;
+    let horizontal = y.hypot(z);
+    (x.hypot(horizontal) > 1.0).then(|| ((-y).atan2(-z), x.atan2(horizontal)))
+}
 
 #[derive(Debug, Clone)]
 pub struct CompassHeading {
@@ -77,6 +100,8 @@ pub struct CompassHeading {
     /// From the autopilot's COMPASS_DEC, radians, when the configuration gives none.
     autopilot_declination: Option<f64>,
     attitude: Option<Attitude>,
+    /// The smoothed specific force and its boot time.
+    specific_force: Option<([f64; 3], f64)>,
     /// (offset, samples fused so far, boot time of the last fused sample).
     offset: Option<(f64, u64, f64)>,
     pub stats: CompassStats,
@@ -84,7 +109,29 @@ pub struct CompassHeading {
 
 impl CompassHeading {
     pub fn new(config: HeadingConfig) -> Self {
-        Self { config, autopilot_declination: None, attitude: None, offset: None, stats: CompassStats::default() }
+        Self {
+            config,
+            autopilot_declination: None,
+            attitude: None,
+            specific_force: None,
+            offset: None,
+            stats: CompassStats::default(),
+        }
+    }
+
+    /// An accelerometer sample (RAW_IMU's): body FRD specific force, m/s^2.
+    pub fn add_specific_force(&mut self, time_boot_s: f64, f: [f64; 3]) {
+        if !(time_boot_s.is_finite() && f.iter().all(|v| v.is_finite())) {
+            return;
+        }
+        let smoothed = match self.specific_force {
+            Some((s, last)) if (0.0..=1.0).contains(&(time_boot_s - last)) => {
+                let gain = 1.0 - (-(time_boot_s - last) / self.config.tilt_smoothing_s.max(1e-3)).exp();
+                [0, 1, 2].map(|i| s[i] + gain * (f[i] - s[i]))
+            }
+            _ => f,
+        };
+        self.specific_force = Some((smoothed, time_boot_s));
     }
 
     /// The autopilot's COMPASS_DEC (radians), when it answers.
@@ -120,7 +167,15 @@ impl CompassHeading {
             self.stats.without_attitude += 1;
             return;
         };
-        let Some(magnetic) = tilt_compensated_heading(field, a.roll, a.pitch) else {
+        let accelerometer = self
+            .specific_force
+            .filter(|(_, t)| (time_boot_s - t).abs() <= MAX_ATTITUDE_AGE_S)
+            .and_then(|(f, _)| tilt_of(f));
+        let (roll, pitch) = accelerometer.unwrap_or_else(|| {
+            self.stats.tilt_from_ahrs += 1;
+            (a.roll, a.pitch)
+        });
+        let Some(magnetic) = tilt_compensated_heading(field, roll, pitch) else {
             self.stats.degenerate += 1;
             return;
         };
@@ -210,6 +265,48 @@ mod tests {
         assert!(worst_late < 0.6f64.to_radians(), "{}", worst_late.to_degrees());
         assert!((c.stats.offset_deg + 8.0).abs() < 0.6, "{:?}", c.stats);
         assert_eq!(c.stats.fused, 400);
+    }
+
+    /// The specific force a level-ish vehicle at rest measures: gravity's reaction, body FRD.
+    fn specific_force(roll: f64, pitch: f64) -> [f64; 3] {
+        let f = Rotation3::from_euler_angles(roll, pitch, 0.0).inverse() * Vector3::new(0.0, 0.0, -9.80665);
+        [f.x, f.y, f.z]
+    }
+
+    proptest! {
+        #[test]
+        fn the_accelerometer_gives_the_tilt(roll in -0.6f64..0.6, pitch in -0.6f64..0.6) {
+            let (r, p) = tilt_of(specific_force(roll, pitch)).unwrap();
+            prop_assert!((r - roll).abs() < 1e-9 && (p - pitch).abs() < 1e-9, "{r} {p}");
+        }
+    }
+
+    #[test]
+    fn the_tilt_comes_from_the_accelerometer_not_from_a_wrong_ahrs_pitch() {
+        // At 66 deg of inclination, the AHRS's pitch 1 deg off (EKF3 converging in SITL).
+        let field = |heading: f64| {
+            let b = Rotation3::from_euler_angles(0.0, 0.0, heading).inverse() * Vector3::new(0.2, 0.0, 0.45);
+            [b.x, b.y, b.z]
+        };
+        let run = |with_imu: bool| {
+            let config =
+                HeadingConfig { source: HeadingSource::Magnetometer, declination_deg: Some(0.0), ..Default::default() };
+            let mut c = CompassHeading::new(config);
+            let mut yaw = 0.0;
+            for i in 0..400 {
+                let t = i as f64 * 0.1;
+                if with_imu {
+                    c.add_specific_force(t, specific_force(0.0, 0.0));
+                }
+                yaw = c.add_attitude(t, 0.0, -1f64.to_radians(), 0.8, 0.0);
+                c.add_magnetometer(t, field(0.8));
+            }
+            (yaw, c.stats)
+        };
+        let (yaw, stats) = run(true);
+        assert!((yaw - 0.8).abs() < 1e-6 && stats.tilt_from_ahrs == 0, "{} {stats:?}", yaw.to_degrees());
+        let (yaw, stats) = run(false);
+        assert!(wrap_angle(yaw - 0.8).abs().to_degrees() > 1.0 && stats.tilt_from_ahrs == 400, "{}", yaw.to_degrees());
     }
 
     #[test]
