@@ -42,9 +42,24 @@ fn free_udp_port() -> u16 {
 /// pick the same one.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-/// SITL (with `extra` parameter lines after the project's), `oislam run` and the follower for
-/// `seconds` (`drive`: flying the route); the follower's report.
-fn closed_loop(sitl: &std::path::Path, name: &str, extra: &str, drive: bool, seconds: u32) -> serde_json::Value {
+/// Who sends EKF3 its external navigation.
+#[derive(Clone, Copy, PartialEq)]
+enum Estimates {
+    Oislam,
+    /// The follower, from SITL's own true pose: the reference run.
+    Truth,
+}
+
+/// SITL (with `extra` parameter lines after the project's), `oislam run` (or the truth) and
+/// the follower for `seconds` (`drive`: flying the route); the follower's report.
+fn closed_loop(
+    sitl: &std::path::Path,
+    name: &str,
+    extra: &str,
+    drive: bool,
+    seconds: u32,
+    estimates: Estimates,
+) -> serde_json::Value {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let hil = PathBuf::from(env!("CARGO_BIN_EXE_oislam")).with_file_name("oislam-hil");
     assert!(hil.exists(), "{} not built (cargo test --workspace)", hil.display());
@@ -90,24 +105,32 @@ fn closed_loop(sitl: &std::path::Path, name: &str, extra: &str, drive: bool, sec
             .unwrap(),
     );
     std::thread::sleep(Duration::from_secs(2));
-    let _companion = Reaper(
-        Command::new(env!("CARGO_BIN_EXE_oislam"))
-            .current_dir(&dir)
-            .args(["run", "--config", "companion.toml", "--out", "out"])
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
+    let _companion = (estimates == Estimates::Oislam).then(|| {
+        Reaper(
+            Command::new(env!("CARGO_BIN_EXE_oislam"))
+                .current_dir(&dir)
+                .args(["run", "--config", "companion.toml", "--out", "out"])
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        )
+    });
     std::thread::sleep(Duration::from_secs(2));
     let mut follow = Command::new(&hil);
     follow
         .current_dir(&dir)
         .args(["sonar", "--world", "val-marina", "--trajectory", "fly-through-lr"])
         .args(["--tcp", &format!("127.0.0.1:{data}"), "--status-to", &format!("127.0.0.1:{status}")])
-        .args(["--follow", &format!("127.0.0.1:{serial1}"), "--duration", &seconds.to_string()])
+        // SITL waits for a client on SERIAL0 before it opens the others: without the companion
+        // the follower is that client.
+        .args(["--follow", &format!("127.0.0.1:{}", if estimates == Estimates::Oislam { serial1 } else { serial0 })])
+        .args(["--duration", &seconds.to_string()])
         .args(["--report", "follow.json"]);
     if drive {
         follow.arg("--drive");
+    }
+    if estimates == Estimates::Truth {
+        follow.arg("--feed-truth");
     }
     let follow = follow.output().unwrap();
     assert!(follow.status.success(), "{}", String::from_utf8_lossy(&follow.stderr));
@@ -124,7 +147,8 @@ fn texts(r: &serde_json::Value) -> Vec<String> {
 #[test]
 fn ardusub_sitl_flies_the_route_on_oislam() {
     let Some(sitl) = sitl_binary() else { return };
-    let r = closed_loop(&sitl, "fly", "", true, 100);
+    let reference = closed_loop(&sitl, "reference", "", true, 100, Estimates::Truth);
+    let r = closed_loop(&sitl, "fly", "", true, 100, Estimates::Oislam);
     let texts = texts(&r);
     assert!(texts.iter().any(|t| t.contains("using external nav")), "EKF3 never took the estimates: {texts:?}");
     assert!(r["sim_states"].as_u64().unwrap() > 1000, "SIM_STATE did not flow");
@@ -144,14 +168,18 @@ fn ardusub_sitl_flies_the_route_on_oislam() {
     assert!(f("along_track_speed_mps") >= 0.8 * f("planned_speed_mps"), "{r:#}");
     assert!(f("depth_error_mean_m") <= 1.0, "{r:#}");
     assert!(f("cross_track_mean_m") <= 5.0, "{r:#}");
-    eprintln!("lane switches: {}, failures of the full bar: {}", r["ekf_lane_switches"], r["failures"]);
+    eprintln!(
+        "lane switches: {} (the reference run on SITL's truth: {}), failures of the full bar: {}",
+        r["ekf_lane_switches"], reference["ekf_lane_switches"], r["failures"]
+    );
 }
 
 #[test]
 fn the_preflight_check_names_what_is_set_wrong_in_sitl() {
     let Some(sitl) = sitl_binary() else { return };
     // The GPS left on, external navigation off, the lever arm 0.4 m from the configuration's.
-    let r = closed_loop(&sitl, "preflight", "GPS1_TYPE,1\nVISO_TYPE,0\nVISO_POS_X,0.30\n", false, 12);
+    let r =
+        closed_loop(&sitl, "preflight", "GPS1_TYPE,1\nVISO_TYPE,0\nVISO_POS_X,0.30\n", false, 12, Estimates::Oislam);
     let texts = texts(&r);
     for want in [
         "oislam: VISO_TYPE 0: EKF3 ignores our estimates",

@@ -106,6 +106,10 @@ enum Command {
         /// With --follow: stop after this many seconds.
         #[arg(long)]
         duration: Option<f64>,
+        /// With --follow: also send SITL's true pose as the estimate and set the EKF origin (the
+        /// reference run, without a companion).
+        #[arg(long)]
+        feed_truth: bool,
         /// With --follow: where the follow report goes (JSON).
         #[arg(long, default_value = "follow-report.json")]
         report: PathBuf,
@@ -292,7 +296,7 @@ fn run(cli: Cli) -> Result<()> {
             println!("{lat:.7},{lon:.7},0,{heading:.0}");
             Ok(())
         }
-        Command::Sonar { mission, speed, tcp, status_to, follow, drive, duration, report } => {
+        Command::Sonar { mission, speed, tcp, status_to, follow, drive, duration, feed_truth, report } => {
             anyhow::ensure!(speed > 0.0 && speed <= 100.0, "--speed {speed} must be in (0, 100]");
             let (world, trajectory) = mission.resolve()?;
             let config = MissionConfig { seed: mission.seed, ..MissionConfig::default() };
@@ -310,7 +314,7 @@ fn run(cli: Cli) -> Result<()> {
                     world,
                     &trajectory,
                     config,
-                    &FollowOptions { sitl: sitl.clone(), drive, duration_s: duration },
+                    &FollowOptions { sitl: sitl.clone(), drive, duration_s: duration, feed_truth },
                     &endpoints,
                     &AtomicBool::new(false),
                 )

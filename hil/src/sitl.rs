@@ -191,6 +191,34 @@ pub fn vehicle_state(world: &World, s: &mav::SIM_STATE_DATA, t: f64) -> VehicleS
     }
 }
 
+// SET_GPS_GLOBAL_ORIGIN is what ArduSub takes (the companion's session says why).
+#[allow(deprecated)]
+fn set_origin(world: &World, target: u8) -> mav::MavMessage {
+    mav::MavMessage::SET_GPS_GLOBAL_ORIGIN(mav::SET_GPS_GLOBAL_ORIGIN_DATA {
+        latitude: (world.georef.latitude_deg * 1e7).round() as i32,
+        longitude: (world.georef.longitude_deg * 1e7).round() as i32,
+        altitude: 0,
+        target_system: target,
+        time_usec: 0,
+    })
+}
+
+/// SITL's true pose as an external-navigation estimate (NED from the origin; the covariance
+/// left NaN, so EKF3 takes its VISO_*_NSE parameters).
+fn truth_estimate(s: &mav::SIM_STATE_DATA, ned: Point2, t: f64) -> mav::MavMessage {
+    mav::MavMessage::VISION_POSITION_ESTIMATE(mav::VISION_POSITION_ESTIMATE_DATA {
+        usec: (t * 1e6) as u64,
+        x: ned.x as f32,
+        y: ned.y as f32,
+        z: -s.alt,
+        roll: s.roll,
+        pitch: s.pitch,
+        yaw: s.yaw,
+        covariance: [f32::NAN; 21],
+        reset_counter: 0,
+    })
+}
+
 fn command(target: u8, command: mav::MavCmd, p: [f32; 3]) -> mav::MavMessage {
     mav::MavMessage::COMMAND_LONG(mav::COMMAND_LONG_DATA {
         param1: p[0],
@@ -211,6 +239,10 @@ pub struct FollowOptions {
     pub drive: bool,
     /// Stop after this many seconds (default: when the route is flown).
     pub duration_s: Option<f64>,
+    /// Be the companion too: set the EKF origin to the world's georeference and send SITL's
+    /// own true pose as VISION_POSITION_ESTIMATE at 10 Hz. The reference run that tells what
+    /// of a run's EKF3 behaviour (lane switches) is SITL's and what is the companion's.
+    pub feed_truth: bool,
 }
 
 pub fn follow(
@@ -251,6 +283,7 @@ pub fn follow(
     let mut samples = Vec::new();
     let start = Instant::now();
     let (mut next_heartbeat, mut next_target, mut next_arm, mut carrot_t) = (0.0, 0.0, 0.0, 0.0);
+    let (mut next_truth, mut next_origin, mut origin_set) = (0.0, 0.0, false);
     let mut buf = vec![0u8; 1 << 16];
     let mut out = Vec::new();
     let target = 1u8;
@@ -322,7 +355,16 @@ pub fn follow(
                         }
                     }
                     state = Some(v);
+                    if options.feed_truth && t >= next_truth {
+                        next_truth = t + 0.1;
+                        if !origin_set && t >= next_origin {
+                            next_origin = t + 1.0;
+                            out.extend(enc.encode_message(GCS, &set_origin(&world, target)));
+                        }
+                        out.extend(enc.encode_message(GCS, &truth_estimate(&s, ned, t)));
+                    }
                 }
+                mav::MavMessage::GPS_GLOBAL_ORIGIN(_) => origin_set = true,
                 mav::MavMessage::HEARTBEAT(h) if header.system_id == target as u32 && header.component_id == 1 => {
                     let armed = h.base_mode.contains(mav::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
                     if armed && h.custom_mode == SUB_GUIDED && report.armed_s.is_none() {
