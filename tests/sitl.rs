@@ -156,22 +156,19 @@ fn ardusub_sitl_flies_the_route_on_oislam() {
     assert!(!texts.iter().any(|t| t.starts_with("oislam: COMPASS_DEC")), "{texts:?}");
     // The pilot flies it: armed in GUIDED only after EKF3 took the estimates, along the route at
     // the carrot's pace, at depth. `FollowReport::failures` (whose unit test shows that a vehicle
-    // that never armed, or crept, fails it) holds the full bar: 90 % of the planned distance and
-    // a cross-track mean of 1 m and depth within 0.3 m. In 100 s SITL's vehicle does not meet
-    // the cross-track bar yet (1.15 m with the heading from the magnetometer, 1.6-4 m before;
-    // one run in three held depth only to 0.66 m; docs/results.md), so they are held here at
-    // 80 %, 5 m and 1 m: a regression bound, not the target.
-    let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
-    let (ekf, armed) = (f("ekf_external_nav_s"), f("armed_s"));
-    assert!(ekf <= armed, "never armed after EKF3 took the estimates: {r:#}");
-    assert!(f("covered_share") >= 0.8, "{r:#}");
-    assert!(f("along_track_speed_mps") >= 0.8 * f("planned_speed_mps"), "{r:#}");
-    assert!(f("depth_error_mean_m") <= 1.0, "{r:#}");
-    assert!(f("cross_track_mean_m") <= 5.0, "{r:#}");
-    eprintln!(
-        "lane switches: {} (the reference run on SITL's truth: {}), failures of the full bar: {}",
-        r["ekf_lane_switches"], reference["ekf_lane_switches"], r["failures"]
-    );
+    // that never armed, or crept, fails it) holds the full bar: 90 % of the planned distance at
+    // 80 % of the planned speed, a cross-track mean of 1 m and depth within 0.3 m. With the
+    // heading from the magnetometer, tilt-compensated by the accelerometer, two runs were 0.25
+    // and 0.18 m off the route (1.15 m with the AHRS's tilt, 1.6-4 m with the AHRS's heading).
+    let (ekf, armed) = (r["ekf_external_nav_s"].as_f64(), r["armed_s"].as_f64());
+    assert!(ekf.zip(armed).is_some_and(|(e, a)| e <= a), "never armed after EKF3 took the estimates: {r:#}");
+    assert_eq!(r["failures"].as_array().map(Vec::len), Some(0), "not flown as planned: {r:#}");
+    // The reference run flies on SITL's own pose: it must fly too, and EKF3's lane switches in
+    // it are SITL's. oislam's run may add at most one (it had 1 and 0 against 0 and 0).
+    assert!(reference["armed_s"].as_f64().is_some(), "the reference run never armed: {reference:#}");
+    let lanes = |v: &serde_json::Value| v["ekf_lane_switches"].as_u64().unwrap();
+    eprintln!("lane switches: {} (the reference run on SITL's truth: {})", lanes(&r), lanes(&reference));
+    assert!(lanes(&r) <= lanes(&reference) + 1, "EKF3 switched lanes more than on the truth: {r:#}");
 }
 
 #[test]
