@@ -31,6 +31,11 @@ fn sat_i16(v: f64) -> i16 {
     v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
 }
 
+/// Each of `v` times `per_unit`, saturated to i16.
+fn scaled(v: [f64; 3], per_unit: f64) -> [i16; 3] {
+    v.map(|x| sat_i16(x * per_unit))
+}
+
 impl MavlinkEncoder {
     pub fn new() -> Self {
         Self::default()
@@ -80,36 +85,41 @@ impl MavlinkEncoder {
                     yawspeed: a.yaw_rate as f32,
                 }),
             ),
-            TelemetrySample::Imu(i) => (
-                ap,
+            TelemetrySample::Imu(i) => {
                 // milli-g and mrad/s, as ArduPilot scales SCALED_IMU*.
-                mav::MavMessage::SCALED_IMU2(mav::SCALED_IMU2_DATA {
-                    time_boot_ms: ms(i.time_boot_s),
-                    xacc: sat_i16(i.accel[0] / G * 1e3),
-                    yacc: sat_i16(i.accel[1] / G * 1e3),
-                    zacc: sat_i16(i.accel[2] / G * 1e3),
-                    xgyro: sat_i16(i.gyro[0] * 1e3),
-                    ygyro: sat_i16(i.gyro[1] * 1e3),
-                    zgyro: sat_i16(i.gyro[2] * 1e3),
-                    xmag: 0,
-                    ymag: 0,
-                    zmag: 0,
-                    temperature: 3500,
-                }),
-            ),
-            TelemetrySample::RawImu(m) => (
-                ap,
-                mav::MavMessage::RAW_IMU(mav::RAW_IMU_DATA {
-                    time_usec: (m.time_boot_s.max(0.0) * 1e6).round() as u64,
-                    xacc: sat_i16(m.accel[0] / G * 1e3),
-                    yacc: sat_i16(m.accel[1] / G * 1e3),
-                    zacc: sat_i16(m.accel[2] / G * 1e3),
-                    xmag: sat_i16(m.field[0] * 1e3),
-                    ymag: sat_i16(m.field[1] * 1e3),
-                    zmag: sat_i16(m.field[2] * 1e3),
-                    ..Default::default()
-                }),
-            ),
+                let ([xacc, yacc, zacc], [xgyro, ygyro, zgyro]) = (scaled(i.accel, 1e3 / G), scaled(i.gyro, 1e3));
+                (
+                    ap,
+                    mav::MavMessage::SCALED_IMU2(mav::SCALED_IMU2_DATA {
+                        time_boot_ms: ms(i.time_boot_s),
+                        xacc,
+                        yacc,
+                        zacc,
+                        xgyro,
+                        ygyro,
+                        zgyro,
+                        temperature: 3500,
+                        ..Default::default()
+                    }),
+                )
+            }
+            TelemetrySample::RawImu(m) => {
+                // milli-g and milligauss.
+                let ([xacc, yacc, zacc], [xmag, ymag, zmag]) = (scaled(m.accel, 1e3 / G), scaled(m.field, 1e3));
+                (
+                    ap,
+                    mav::MavMessage::RAW_IMU(mav::RAW_IMU_DATA {
+                        time_usec: (m.time_boot_s.max(0.0) * 1e6).round() as u64,
+                        xacc,
+                        yacc,
+                        zacc,
+                        xmag,
+                        ymag,
+                        zmag,
+                        ..Default::default()
+                    }),
+                )
+            }
             TelemetrySample::Pressure(p) => (
                 ap,
                 mav::MavMessage::SCALED_PRESSURE2(mav::SCALED_PRESSURE2_DATA {
