@@ -70,7 +70,11 @@ pub struct CompassStats {
     pub disturbed: u64,
     /// Tilt-compensated with the AHRS's roll and pitch for want of accelerometer samples.
     pub tilt_from_ahrs: u64,
-    /// The last offset (degrees) the magnetometer put on the AHRS yaw.
+    /// Restarts of the filter after readings stayed far off for a time constant (an AHRS yaw
+    /// reset).
+    pub restarts: u64,
+    /// The last offset (degrees) of the magnetometer's heading from the AHRS yaw (put on the
+    /// yaw only with `source = "magnetometer"`).
     pub offset_deg: f64,
 }
 
@@ -104,6 +108,8 @@ pub struct CompassHeading {
     specific_force: Option<([f64; 3], f64)>,
     /// (offset, samples fused so far, boot time of the last fused sample).
     offset: Option<(f64, u64, f64)>,
+    /// Since when every reading has been too far off to fuse.
+    disturbed_since: Option<f64>,
     pub stats: CompassStats,
 }
 
@@ -115,6 +121,7 @@ impl CompassHeading {
             attitude: None,
             specific_force: None,
             offset: None,
+            disturbed_since: None,
             stats: CompassStats::default(),
         }
     }
@@ -185,8 +192,15 @@ impl CompassHeading {
         let innovation = wrap_angle(measured - offset);
         if n > 0 && innovation.abs() > self.config.max_innovation_deg.to_radians() {
             self.stats.disturbed += 1;
+            let since = *self.disturbed_since.get_or_insert(time_boot_s);
+            // Far off for a whole time constant: not a disturbance but a new offset.
+            if time_boot_s - since >= self.config.time_constant_s {
+                (self.offset, self.disturbed_since) = (None, None);
+                self.stats.restarts += 1;
+            }
             return;
         }
+        self.disturbed_since = None;
         // The mean of the first samples, then a fading memory of the time constant.
         let dt = (time_boot_s - last).clamp(0.0, self.config.time_constant_s);
         let gain = (1.0 / (n + 1) as f64).max(1.0 - (-dt / self.config.time_constant_s.max(1e-3)).exp());
@@ -323,6 +337,14 @@ mod tests {
         c.add_magnetometer(1.2, reading(0.0, 0.0, 1.6));
         c.add_magnetometer(5.0, reading(0.0, 0.0, 0.0));
         assert_eq!((c.stats.disturbed, c.stats.without_attitude, c.stats.fused), (1, 1, 1));
+        // Far off for a whole time constant (the AHRS's yaw was reset): the filter starts again.
+        for i in 0..=210 {
+            let t = 10.0 + i as f64 * 0.1;
+            c.add_attitude(t, 0.0, 0.0, 0.3, 0.0);
+            c.add_magnetometer(t, reading(0.0, 0.0, 1.6));
+        }
+        assert_eq!(c.stats.restarts, 1, "{:?}", c.stats);
+        assert!((c.add_attitude(31.1, 0.0, 0.0, 0.3, 0.0) - 1.7).abs() < 1e-6, "{:?}", c.stats);
         // The AHRS source ignores the magnetometer.
         let mut a = CompassHeading::new(HeadingConfig { declination_deg: Some(0.0), ..Default::default() });
         a.add_attitude(1.0, 0.0, 0.0, 0.3, 0.0);
