@@ -13,6 +13,7 @@ use crate::oculus::{Endpoints, SonarDevice, SonarFaults};
 use mavlink::dialects::ardupilotmega as mav;
 use oislam::autopilot::intake::MavlinkFramer;
 use oislam::autopilot::{MavlinkEncoder, TelemetrySample};
+use oislam::companion::session::set_origin;
 use oislam::geometry::{Point2, Pose2};
 use oislam::sim::mission::{MissionConfig, SIM_EPOCH_UNIX_NS};
 use oislam::sim::sensors::Sensors;
@@ -191,18 +192,6 @@ pub fn vehicle_state(world: &World, s: &mav::SIM_STATE_DATA, t: f64) -> VehicleS
     }
 }
 
-// SET_GPS_GLOBAL_ORIGIN is what ArduSub takes (the companion's session says why).
-#[allow(deprecated)]
-fn set_origin(world: &World, target: u8) -> mav::MavMessage {
-    mav::MavMessage::SET_GPS_GLOBAL_ORIGIN(mav::SET_GPS_GLOBAL_ORIGIN_DATA {
-        latitude: (world.georef.latitude_deg * 1e7).round() as i32,
-        longitude: (world.georef.longitude_deg * 1e7).round() as i32,
-        altitude: 0,
-        target_system: target,
-        time_usec: 0,
-    })
-}
-
 /// SITL's true pose as an external-navigation estimate (NED from the origin; the covariance
 /// left NaN, so EKF3 takes its VISO_*_NSE parameters).
 fn truth_estimate(s: &mav::SIM_STATE_DATA, ned: Point2, t: f64) -> mav::MavMessage {
@@ -359,7 +348,7 @@ pub fn follow(
                         next_truth = t + 0.1;
                         if !origin_set && t >= next_origin {
                             next_origin = t + 1.0;
-                            out.extend(enc.encode_message(GCS, &set_origin(&world, target)));
+                            out.extend(enc.encode_message(GCS, &set_origin(&world.georef, target, t)));
                         }
                         out.extend(enc.encode_message(GCS, &truth_estimate(&s, ned, t)));
                     }

@@ -471,7 +471,7 @@ impl AutopilotSession {
                     )));
                 }
                 Some(g) => {
-                    out.push(self.set_origin(&g, ap.system_id, t));
+                    out.push(set_origin(&g, ap.system_id, t));
                     self.origin = OriginState::Setting(t);
                 }
                 None => self.origin = OriginState::Unknown,
@@ -481,7 +481,7 @@ impl AutopilotSession {
                     // Ours may have been lost, or the autopilot may hold one already (it then
                     // refuses ours, once per boot): ask for its origin as well.
                     out.push(command(mav::MavCmd::MAV_CMD_REQUEST_MESSAGE, 49.0, 0.0));
-                    out.push(self.set_origin(&g, ap.system_id, t));
+                    out.push(set_origin(&g, ap.system_id, t));
                     self.origin = OriginState::Setting(t);
                 }
             }
@@ -503,20 +503,21 @@ impl AutopilotSession {
         }
         out
     }
+}
 
-    // The XML marks SET_GPS_GLOBAL_ORIGIN superseded (2025), but it is what ArduSub 4.5's
-    // handle_set_gps_global_origin takes; the command form is not relied on.
-    #[allow(deprecated)]
-    fn set_origin(&self, g: &Georeference, target: u8, t: f64) -> mav::MavMessage {
-        mav::MavMessage::SET_GPS_GLOBAL_ORIGIN(mav::SET_GPS_GLOBAL_ORIGIN_DATA {
-            latitude: (g.latitude_deg * 1e7).round() as i32,
-            longitude: (g.longitude_deg * 1e7).round() as i32,
-            // Millimetres; the sea surface.
-            altitude: 0,
-            target_system: target,
-            time_usec: (t * 1e6) as u64,
-        })
-    }
+/// The EKF origin at `g` (the sea surface) for autopilot `target`, sent at `t` seconds.
+// The XML marks SET_GPS_GLOBAL_ORIGIN superseded (2025), but it is what ArduSub 4.5's
+// handle_set_gps_global_origin takes; the command form is not relied on.
+#[allow(deprecated)]
+pub fn set_origin(g: &Georeference, target: u8, t: f64) -> mav::MavMessage {
+    mav::MavMessage::SET_GPS_GLOBAL_ORIGIN(mav::SET_GPS_GLOBAL_ORIGIN_DATA {
+        latitude: (g.latitude_deg * 1e7).round() as i32,
+        longitude: (g.longitude_deg * 1e7).round() as i32,
+        // Millimetres; the sea surface.
+        altitude: 0,
+        target_system: target,
+        time_usec: (t * 1e6) as u64,
+    })
 }
 
 #[cfg(test)]
