@@ -113,6 +113,11 @@ impl MavlinkFramer {
     }
 }
 
+/// A PARAM_VALUE's parameter name, without the id's NUL padding ("" if it is not UTF-8).
+pub fn param_name(v: &mavlink::dialects::ardupilotmega::PARAM_VALUE_DATA) -> &str {
+    v.param_id.to_str().unwrap_or("").trim_end_matches('\0')
+}
+
 /// The sample a message carries, if it is one the companion uses.
 pub fn sample_of(message: &MavMessage) -> Option<TelemetrySample> {
     let s = |ms: u32| ms as f64 * 1e-3;

@@ -52,9 +52,9 @@ impl Preflight {
     }
 
     pub fn answer(&mut self, v: &mav::PARAM_VALUE_DATA) {
-        let name: String = v.param_id.to_str().unwrap_or("").trim_end_matches('\0').to_string();
-        if NAMES.contains(&name.as_str()) {
-            self.answers.insert(name, v.param_value);
+        let name = crate::autopilot::intake::param_name(v);
+        if NAMES.contains(&name) {
+            self.answers.insert(name.to_string(), v.param_value);
         }
     }
 

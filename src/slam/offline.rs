@@ -9,7 +9,7 @@
 use super::compass::{CompassHeading, CompassStats, HeadingSource};
 use super::driver::{InitialFix, Slam, SlamConfig, StageClock};
 use crate::autopilot::TelemetrySample;
-use crate::autopilot::intake::{AutopilotClock, MavlinkFramer, sample_of};
+use crate::autopilot::intake::{AutopilotClock, MavlinkFramer, param_name, sample_of};
 use crate::eval::metrics::Trajectory;
 use crate::geometry::Pose2;
 use crate::overhead::{OverheadAiding, OverheadOutcome, OverheadQuery, OverheadSource, OverheadStats, OverheadWorker};
@@ -346,9 +346,7 @@ impl Feeder {
                                 self.speed_estimate(t, [v.x as f64, v.y as f64]);
                             }
                             // The preflight check asks for it: the compass's declination.
-                            MavMessage::PARAM_VALUE(p)
-                                if p.param_id.to_str().is_ok_and(|n| n.trim_end_matches('\0') == "COMPASS_DEC") =>
-                            {
+                            MavMessage::PARAM_VALUE(p) if param_name(p) == "COMPASS_DEC" => {
                                 self.compass.set_autopilot_declination(p.param_value as f64)
                             }
                             _ => {}
