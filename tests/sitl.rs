@@ -38,8 +38,8 @@ fn free_udp_port() -> u16 {
     UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
-/// One at a time: each run looks for a free instance number, and two looking at once could
-/// pick the same one.
+/// One start at a time: each run looks for a free instance number, and two looking at once
+/// could pick the same one. Once its SITL holds SERIAL0, the next may look.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// Who sends EKF3 its external navigation.
@@ -60,7 +60,6 @@ fn closed_loop(
     seconds: u32,
     estimates: Estimates,
 ) -> serde_json::Value {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let hil = PathBuf::from(env!("CARGO_BIN_EXE_oislam")).with_file_name("oislam-hil");
     assert!(hil.exists(), "{} not built (cargo test --workspace)", hil.display());
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
@@ -72,6 +71,7 @@ fn closed_loop(
         .unwrap();
     assert!(home.status.success());
     let home = String::from_utf8(home.stdout).unwrap().trim().to_string();
+    let starting = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let instance = free_instance();
     let (serial0, serial1) = (5760 + 10 * instance, 5762 + 10 * instance);
     let (data, status) = (free_tcp_port(), free_udp_port());
@@ -105,6 +105,7 @@ fn closed_loop(
             .unwrap(),
     );
     std::thread::sleep(Duration::from_secs(2));
+    drop(starting);
     let _companion = (estimates == Estimates::Oislam).then(|| {
         Reaper(
             Command::new(env!("CARGO_BIN_EXE_oislam"))
@@ -147,8 +148,12 @@ fn texts(r: &serde_json::Value) -> Vec<String> {
 #[test]
 fn ardusub_sitl_flies_the_route_on_oislam() {
     let Some(sitl) = sitl_binary() else { return };
-    let reference = closed_loop(&sitl, "reference", "", true, 100, Estimates::Truth);
-    let r = closed_loop(&sitl, "fly", "", true, 100, Estimates::Oislam);
+    // Side by side: each SITL runs in real time and needs little of the machine.
+    let (reference, r) = std::thread::scope(|s| {
+        let reference = s.spawn(|| closed_loop(&sitl, "reference", "", true, 100, Estimates::Truth));
+        let r = closed_loop(&sitl, "fly", "", true, 100, Estimates::Oislam);
+        (reference.join().unwrap(), r)
+    });
     let texts = texts(&r);
     assert!(texts.iter().any(|t| t.contains("using external nav")), "EKF3 never took the estimates: {texts:?}");
     assert!(r["sim_states"].as_u64().unwrap() > 1000, "SIM_STATE did not flow");
@@ -195,7 +200,7 @@ fn every_name_of_the_4_7_file_exists_in_sitl_with_its_value() {
     use mavlink::dialects::ardupilotmega as mav;
     use std::io::{Read, Write};
     let Some(sitl) = sitl_binary() else { return };
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let starting = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let file = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("firmware-params/ardusub-4.7-extnav.params");
     let wanted: Vec<(String, f32)> = std::fs::read_to_string(&file)
         .unwrap()
@@ -228,6 +233,7 @@ fn every_name_of_the_4_7_file_exists_in_sitl_with_its_value() {
             Err(e) => panic!("SITL did not open {addr:?}: {e}"),
         }
     };
+    drop(starting);
     link.set_read_timeout(Some(Duration::from_millis(100))).unwrap();
     let mut enc = oislam::autopilot::MavlinkEncoder::new();
     let mut framer = oislam::autopilot::intake::MavlinkFramer::new();
