@@ -78,7 +78,7 @@ def outlines_map(d):
 
 def registrations(d, method_dir):
     """Each registration of a run's overhead_factors.csv with the truth at its keyframe:
-    (fields, truth row), and whether it went into the graph."""
+    (fields, truth row), whether it went into the graph, and which registration found it."""
     csv = os.path.join(method_dir, "overhead_factors.csv")
     if not os.path.exists(csv):
         return
@@ -89,17 +89,17 @@ def registrations(d, method_dir):
         if f[2] == "registered":
             g = truth[min(bisect.bisect_left(times, float(f[1])), len(truth) - 1)]
             # time, north, east, yaw, carved north, east, yaw, overlap
-            yield [float(f[1])] + [float(v) for v in f[3:10]], g, f[-1] == "true"
+            yield [float(f[1])] + [float(v) for v in f[3:10]], g, f[-1] == "true", f[10]
 
 
 def factor_errors(d, method_dir):
     """Position (m) and heading (deg) errors of the accepted overhead-image factors against the truth
-    at their keyframes."""
+    at their keyframes, with the registration that found each."""
     errors = []
-    for (_, n, e, yaw, *_), g, in_graph in registrations(d, method_dir):
+    for (_, n, e, yaw, *_), g, in_graph, by in registrations(d, method_dir):
         if in_graph:
             dyaw = math.degrees(math.atan2(math.sin(yaw - g[3]), math.cos(yaw - g[3])))
-            errors.append((math.hypot(n - g[1], e - g[2]), abs(dyaw)))
+            errors.append((math.hypot(n - g[1], e - g[2]), abs(dyaw), by))
     return errors
 
 
@@ -108,7 +108,7 @@ def carving_error_removed(d, method_dir):
     against the truth, metres, and the share of the carving error left along its own direction
     (0: the registration found the whole offset; 1: it said the estimate was right)."""
     out = []
-    for (_, n, e, _, cn, ce, *_), g, _ in registrations(d, method_dir):
+    for (_, n, e, _, cn, ce, *_), g, _, _ in registrations(d, method_dir):
         carved, got = (cn - g[1], ce - g[2]), (n - g[1], e - g[2])
         c2 = carved[0] ** 2 + carved[1] ** 2
         left = (got[0] * carved[0] + got[1] * carved[1]) / c2 if c2 > 0.09 else None
@@ -132,7 +132,7 @@ def one(work, world, trajectory, seed, config, methods, outlines=False, reuse=Fa
         errors = factor_errors(d, o)
         out[method]["factor_errors"] = errors
         # "Wrong": more than 1 m or 2 deg from the truth.
-        out[method]["wrong_accepted"] = sum(p > 1.0 or y > 2.0 for p, y in errors)
+        out[method]["wrong_accepted"] = sum(p > 1.0 or y > 2.0 for p, y, _ in errors)
         out[method]["registrations"] = carving_error_removed(d, o)
     out["floor"] = fix_floor(d, methods[0])
     return trajectory, seed, out
@@ -157,7 +157,7 @@ def main():
     ap.add_argument("--seeds", default="0,1,2,3")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--outlines", action="store_true")
-    ap.add_argument("--methods", default="network,baseline", help="comma-separated: network, direct, baseline")
+    ap.add_argument("--methods", default="network,baseline", help="comma-separated: hybrid, network, direct, baseline")
     ap.add_argument("--reuse", action="store_true", help="keep the reports of runs already in --work")
     a = ap.parse_args()
     seeds = [int(s) for s in a.seeds.split(",")]
@@ -183,17 +183,22 @@ def main():
         print(f"| {m} | " + " | ".join(f"{v / n:.3f}" if c not in ("OI accepted", "OI wrong") else f"{v / n:.3g}" for c, v in zip(cols, sums[m])) + " |")
     print(f"fix floor (mean): {sum(out['floor'] for _, _, out in rows) / n:.3f} m")
     print()
-    print("accepted OI factors against the truth (all runs):")
+    print("accepted OI factors against the truth (all runs; a hybrid's also by the registration that found them):")
     for m in methods:
         errors = [e for _, _, out in rows for e in out[m]["factor_errors"]]
-        if not errors:
-            continue
-        q = lambda v, p: sorted(v)[int(p * (len(v) - 1))]
-        pos, yaw = [e[0] for e in errors], [e[1] for e in errors]
-        print(
-            f"  {m}: {len(errors)} factors; position median {q(pos, 0.5):.2f} m, p90 {q(pos, 0.9):.2f} m, max {max(pos):.2f} m; "
-            f"heading median {q(yaw, 0.5):.2f} deg, p90 {q(yaw, 0.9):.2f} deg, max {max(yaw):.2f} deg"
-        )
+        found_by = sorted({e[2] for e in errors})
+        for by in [None] + (found_by if len(found_by) > 1 else []):
+            some = [e for e in errors if by is None or e[2] == by]
+            if not some:
+                continue
+            q = lambda v, p: sorted(v)[int(p * (len(v) - 1))]
+            pos, yaw = [e[0] for e in some], [e[1] for e in some]
+            wrong = sum(p > 1.0 or y > 2.0 for p, y, _ in some)
+            print(
+                f"  {m if by is None else '  by ' + by}: {len(some)} factors ({wrong} wrong); position median {q(pos, 0.5):.2f} m, "
+                f"p90 {q(pos, 0.9):.2f} m, max {max(pos):.2f} m; heading median {q(yaw, 0.5):.2f} deg, p90 {q(yaw, 0.9):.2f} deg, "
+                f"max {max(yaw):.2f} deg"
+            )
     print()
     print("every registration against the truth (all runs): the carving error, what the registration")
     print("left of it, and the share left along its direction (median over carving errors > 0.3 m)")

@@ -50,7 +50,7 @@ fn main() {
         ov.grid.width,
         ov.grid.height
     );
-    for kind in [RegistrationKind::Direct, RegistrationKind::Network] {
+    for kind in [RegistrationKind::Direct, RegistrationKind::Network, RegistrationKind::Hybrid] {
         let overhead = OverheadConfig { registration: kind, ..OverheadConfig::default() };
         let registration = match overhead.registration() {
             Ok(r) => r,

@@ -46,7 +46,7 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// How the proposed method registers keyframes to the map.
-        #[arg(long, default_value = "network")]
+        #[arg(long, value_enum, default_value_t)]
         registration: RegistrationKind,
     },
     /// Simulate a mission and write its recording and ground truth.
@@ -121,7 +121,8 @@ enum Command {
         #[arg(long)]
         no_oi: bool,
         /// How keyframes are registered to the map (overrides the configuration's
-        /// `[overhead] registration`): the paper's network, or the sonar points directly.
+        /// `[overhead] registration`): the sonar points directly where they register and the
+        /// paper's network elsewhere (hybrid), the network alone, or the sonar points alone.
         #[arg(long)]
         registration: Option<RegistrationKind>,
         /// SLAM configuration (TOML, sections of `SlamConfig`); defaults otherwise.

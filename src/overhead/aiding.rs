@@ -6,7 +6,7 @@
 use super::candidate::{Fan, carve};
 use super::map::{MapConfig, MapError, OverheadMap};
 use super::network::{NetworkConfig, NetworkError, NetworkRegistration};
-use super::registration::{AlignmentConfig, DirectRegistration, OverheadRegistration, Rejection};
+use super::registration::{AlignmentConfig, DirectRegistration, Fallback, OverheadRegistration, Rejection};
 use crate::geometry::{Mat3, Point2, Pose2};
 use crate::slam::driver::StageClock;
 use crate::slam::global::GlobalMeasurement;
@@ -19,8 +19,12 @@ use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum RegistrationKind {
-    /// The paper's: the network's synthetic overhead image to the candidate.
+    /// The direct registration where it registers, the network elsewhere: on the val-marina
+    /// fly-throughs more factors than the direct one alone and more precise ones than the
+    /// network's alone (docs/results.md).
     #[default]
+    Hybrid,
+    /// The paper's: the network's synthetic overhead image to the candidate.
     Network,
     /// The sonar's CFAR points straight to the candidate (no network).
     Direct,
@@ -44,7 +48,7 @@ impl OverheadConfig {
     /// target has no ONNX Runtime (with what to tell the user).
     pub fn effective(&self) -> (RegistrationKind, Option<String>) {
         match self.registration {
-            RegistrationKind::Network if !ONNXRUNTIME_ON_TARGET => (
+            RegistrationKind::Network | RegistrationKind::Hybrid if !ONNXRUNTIME_ON_TARGET => (
                 RegistrationKind::Direct,
                 Some(format!(
                     "ONNX Runtime has no library for {}: the sonar points are registered directly, without the network",
@@ -60,6 +64,10 @@ impl OverheadConfig {
         Ok(match self.effective().0 {
             RegistrationKind::Network => Arc::new(NetworkRegistration::load(&self.network, self.alignment)?),
             RegistrationKind::Direct => Arc::new(DirectRegistration::new(self.alignment)),
+            RegistrationKind::Hybrid => Arc::new(Fallback {
+                first: Box::new(DirectRegistration::new(self.alignment)),
+                then: Box::new(NetworkRegistration::load(&self.network, self.alignment)?),
+            }),
         })
     }
 }
@@ -113,6 +121,8 @@ pub struct OverheadFactor {
     /// The estimate the candidate was carved at.
     pub carved_at: Pose2,
     pub overlap: f64,
+    /// The registration that found it.
+    pub by: &'static str,
 }
 
 pub struct OverheadAiding {
@@ -164,7 +174,7 @@ impl OverheadAiding {
         let ad = self.mount.adjoint();
         let covariance = ad * cov_c * ad.transpose();
         let measurement = GlobalMeasurement { key: q.key, pose, covariance };
-        done(Ok(OverheadFactor { measurement, carved_at: q.estimate, overlap: r.overlap }), seconds)
+        done(Ok(OverheadFactor { measurement, carved_at: q.estimate, overlap: r.overlap, by: r.by }), seconds)
     }
 }
 

@@ -272,7 +272,7 @@ impl OverheadRegistration for NetworkRegistration {
             let floor = Mat3::from_diagonal(&Tangent::new(f[0] * f[0], f[1] * f[1], f[2] * f[2]));
             let covariance = (r.information + Mat3::identity() * 1e-9).try_inverse().ok_or("degenerate information")?;
             r.information = (covariance + floor).try_inverse().ok_or("degenerate information")?;
-            Ok(r)
+            Ok(Registration { by: self.name(), ..r })
         });
         (r, seconds)
     }

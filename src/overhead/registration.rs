@@ -23,6 +23,8 @@ pub struct Registration {
     pub overlap: f64,
     pub source_points: usize,
     pub target_points: usize,
+    /// The registration that found it (`OverheadRegistration::name`).
+    pub by: &'static str,
 }
 
 /// Seconds a registration spent per stage, from the caller's clock.
@@ -155,6 +157,7 @@ impl OutlineAlignment {
             overlap,
             source_points: source.len(),
             target_points: target.points.len(),
+            by: "",
         })
     }
 }
@@ -185,6 +188,35 @@ impl OverheadRegistration for DirectRegistration {
             return (Err("too few sonar points"), seconds);
         }
         let r = self.alignment.align(&candidate.points, candidate, now, &mut seconds);
+        (r.map(|r| Registration { by: self.name(), ..r }), seconds)
+    }
+}
+
+/// One registration, and where it gives no factor, another: the direct registration first,
+/// whose factors are the more precise (the sonar's own points on the mask), then the network,
+/// which registers where the direct one cannot (too few points for it, or returns from boats
+/// and pilings that the mask does not hold).
+pub struct Fallback {
+    pub first: Box<dyn OverheadRegistration>,
+    pub then: Box<dyn OverheadRegistration>,
+}
+
+impl OverheadRegistration for Fallback {
+    fn name(&self) -> &'static str {
+        "hybrid"
+    }
+
+    fn register(
+        &self,
+        candidate: &CandidateImage,
+        now: &dyn Fn() -> f64,
+    ) -> (Result<Registration, Rejection>, StageSeconds) {
+        let (r, mut seconds) = self.first.register(candidate, now);
+        if r.is_ok() {
+            return (r, seconds);
+        }
+        let (r, more) = self.then.register(candidate, now);
+        seconds.extend(more);
         (r, seconds)
     }
 }
@@ -256,10 +288,24 @@ mod tests {
             .collect()
     }
 
-    fn register(centres: &[Point2]) -> Result<Registration, Rejection> {
+    fn candidate(centres: &[Point2]) -> CandidateImage {
         let fan = Fan { min_bearing: -65f64.to_radians(), max_bearing: 65f64.to_radians(), range_m: 20.0 };
-        let c = carve(&pilings(centres), Pose2::IDENTITY, fan, &returns(centres));
-        DirectRegistration::new(AlignmentConfig::default()).register(&c, &|| 0.0).0
+        carve(&pilings(centres), Pose2::IDENTITY, fan, &returns(centres))
+    }
+
+    fn register(centres: &[Point2]) -> Result<Registration, Rejection> {
+        DirectRegistration::new(AlignmentConfig::default()).register(&candidate(centres), &|| 0.0).0
+    }
+
+    fn scattered_pilings() -> Vec<Point2> {
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        (0..60).map(|_| Point2::new(3.0 + 14.0 * next(), -14.0 + 28.0 * next())).collect()
     }
 
     #[test]
@@ -269,15 +315,30 @@ mod tests {
             (-10..=10).flat_map(|i| (-10..=10).map(move |j| Point2::new(1.8 * i as f64, 1.8 * j as f64))).collect();
         assert_eq!(register(&lattice).err(), Some("ambiguous"));
         // The same number of pilings scattered: one pose fits.
-        let mut x = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let scattered: Vec<Point2> = (0..60).map(|_| Point2::new(3.0 + 14.0 * next(), -14.0 + 28.0 * next())).collect();
-        let r = register(&scattered).expect("an irregular field registers");
+        let r = register(&scattered_pilings()).expect("an irregular field registers");
         assert!(r.correction.translation().norm() < 0.3, "{:?}", r.correction);
+        assert_eq!(r.by, "direct");
+    }
+
+    #[test]
+    fn the_fallback_registers_with_the_second_only_where_the_first_gives_no_factor() {
+        let strict = AlignmentConfig { min_overlap: 1.01, ..AlignmentConfig::default() };
+        let c = candidate(&scattered_pilings());
+        let either = |first: AlignmentConfig| Fallback {
+            first: Box::new(DirectRegistration::new(first)),
+            then: Box::new(DirectRegistration::new(AlignmentConfig::default())),
+        };
+        let icps = |s: &StageSeconds| s.iter().filter(|(stage, _)| *stage == "icp").count();
+        // The first registers: the second is not asked.
+        let (r, seconds) = either(AlignmentConfig::default()).register(&c, &|| 0.0);
+        assert!(r.is_ok() && icps(&seconds) == 1, "{r:?} {seconds:?}");
+        // The first rejects: the second's factor, with both stages' seconds.
+        let (r, seconds) = either(strict).register(&c, &|| 0.0);
+        assert!(r.is_ok() && icps(&seconds) == 2, "{r:?} {seconds:?}");
+        // Both reject: the second's reason.
+        let lattice: Vec<Point2> =
+            (-10..=10).flat_map(|i| (-10..=10).map(move |j| Point2::new(1.8 * i as f64, 1.8 * j as f64))).collect();
+        let (r, _) = either(strict).register(&candidate(&lattice), &|| 0.0);
+        assert_eq!(r.err(), Some("ambiguous"));
     }
 }

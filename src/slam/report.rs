@@ -107,19 +107,20 @@ pub fn write_outputs(run: &OfflineRun, config: &SlamConfig, report: &SlamReport,
 }
 
 /// One line per overhead-image query: the keyframe, its time, the registration's verdict and,
-/// when it registered, the measured pose, the pose it was carved at and the overlap; then
-/// whether the factor entered the graph.
+/// when it registered, the measured pose, the pose it was carved at, the overlap and which
+/// registration found it; then whether the factor entered the graph.
 fn overhead_csv(run: &OfflineRun) -> String {
     let accepted: std::collections::HashSet<usize> = run.slam.global.accepted.iter().map(|m| m.key).collect();
-    let mut s =
-        String::from("keyframe,time,result,north,east,yaw,carved_north,carved_east,carved_yaw,overlap,in_graph\n");
+    let mut s = String::from(
+        "keyframe,time,result,north,east,yaw,carved_north,carved_east,carved_yaw,overlap,registration,in_graph\n",
+    );
     for o in &run.overhead_outcomes {
         let t = run.slam.keyframes.get(o.key).map_or(f64::NAN, |k| k.time);
         match &o.result {
             Ok(f) => {
                 let (m, c) = (f.measurement.pose, f.carved_at);
                 s.push_str(&format!(
-                    "{},{t:.3},registered,{:.3},{:.3},{:.5},{:.3},{:.3},{:.5},{:.3},{}\n",
+                    "{},{t:.3},registered,{:.3},{:.3},{:.5},{:.3},{:.3},{:.5},{:.3},{},{}\n",
                     o.key,
                     m.x,
                     m.y,
@@ -128,10 +129,11 @@ fn overhead_csv(run: &OfflineRun) -> String {
                     c.y,
                     c.yaw,
                     f.overlap,
+                    f.by,
                     accepted.contains(&o.key)
                 ));
             }
-            Err(why) => s.push_str(&format!("{},{t:.3},{why},,,,,,,,false\n", o.key)),
+            Err(why) => s.push_str(&format!("{},{t:.3},{why},,,,,,,,,false\n", o.key)),
         }
     }
     s
