@@ -46,9 +46,21 @@ fn mission() -> &'static Mission {
     })
 }
 
-/// A run with the direct registration (most tests here are about the factor, not the network).
+/// A run with the direct registration.
 fn run(m: &Mission, mask: Option<Arc<OverheadMap>>) -> OfflineRun {
     run_with(m, mask, Arc::new(DirectRegistration::new(AlignmentConfig::default())))
+}
+
+/// The registrations a map's tests run with: the direct one (the factor without a network) and
+/// the default hybrid, where ONNX Runtime is installed (else it says SKIPPED).
+fn registrations() -> Vec<(&'static str, Arc<dyn OverheadRegistration>)> {
+    let mut all: Vec<(&'static str, Arc<dyn OverheadRegistration>)> =
+        vec![("direct", Arc::new(DirectRegistration::new(AlignmentConfig::default())))];
+    match OverheadConfig::default().registration() {
+        Ok(r) => all.push(("hybrid", r)),
+        Err(e) => eprintln!("SKIPPED the hybrid registration: {e}"),
+    }
+    all
 }
 
 fn run_with(m: &Mission, mask: Option<Arc<OverheadMap>>, registration: Arc<dyn OverheadRegistration>) -> OfflineRun {
@@ -68,7 +80,16 @@ fn mask_of(world: &World, m: &Mission) -> Arc<OverheadMap> {
     Arc::new(OverheadMap::from_mask_image(&ov.mask, &ov.grid, m.map.georef))
 }
 
-fn check_no_worse(name: &str, run: &OfflineRun, m: &Mission, bound: f64) {
+/// Runs the mission against `mask` with each registration: no worse than `bound` times the
+/// baseline.
+fn check_no_worse(name: &str, mask: Arc<OverheadMap>, m: &Mission, bound: f64) {
+    for (by, registration) in registrations() {
+        let name = format!("{name}, {by}");
+        no_worse(&name, &run_with(m, Some(mask.clone()), registration), m, bound);
+    }
+}
+
+fn no_worse(name: &str, run: &OfflineRun, m: &Mission, bound: f64) {
     let a = absolute(run);
     let g = &run.slam.global.stats;
     eprintln!(
@@ -90,20 +111,22 @@ fn check_no_worse(name: &str, run: &OfflineRun, m: &Mission, bound: f64) {
 #[test]
 fn the_right_map_brings_the_map_frame_error_well_below_the_baseline() {
     let m = mission();
-    let r = run(m, Some(m.mask.clone()));
-    let a = absolute(&r);
-    let g = &r.slam.global.stats;
-    eprintln!(
-        "right map: map-frame MAE {:.3} m, baseline {:.3} m; OI accepted {} of {} received",
-        a.position_mae_m, m.baseline.position_mae_m, g.accepted, g.received
-    );
-    assert!(g.accepted >= 5, "{g:?}");
-    // Seed 1 is the baseline's best fly-through of the eight (0.73 m; their mean is 1.93 m and
-    // the aided mean 0.71 m, docs/results.md), so the margin here is the smallest of them.
-    assert!(a.position_mae_m <= 0.85 * m.baseline.position_mae_m, "{a:?} vs {:?}", m.baseline);
-    // The same recording and map give the same bytes, whatever the aiding thread's timing.
-    let again = run(m, Some(m.mask.clone()));
-    assert_eq!(again.keyframe_trajectory().to_tum(0.0), r.keyframe_trajectory().to_tum(0.0));
+    for (by, registration) in registrations() {
+        let r = run_with(m, Some(m.mask.clone()), registration.clone());
+        let a = absolute(&r);
+        let g = &r.slam.global.stats;
+        eprintln!(
+            "right map, {by}: map-frame MAE {:.3} m, baseline {:.3} m; OI accepted {} of {} received",
+            a.position_mae_m, m.baseline.position_mae_m, g.accepted, g.received
+        );
+        assert!(g.accepted >= 5, "{by}: {g:?}");
+        // Seed 1 is the baseline's best fly-through of the eight (0.73 m; their mean is 1.93 m and
+        // the aided mean 0.71 m, docs/results.md), so the margin here is the smallest of them.
+        assert!(a.position_mae_m <= 0.85 * m.baseline.position_mae_m, "{by}: {a:?} vs {:?}", m.baseline);
+        // The same recording and map give the same bytes, whatever the aiding thread's timing.
+        let again = run_with(m, Some(m.mask.clone()), registration);
+        assert_eq!(again.keyframe_trajectory().to_tum(0.0), r.keyframe_trajectory().to_tum(0.0), "{by}");
+    }
 }
 
 #[test]
@@ -139,7 +162,7 @@ fn the_shipped_network_brings_the_map_frame_error_well_below_the_baseline() {
 fn a_map_shifted_by_10_m_is_rejected() {
     let m = mission();
     let shifted = Arc::new(m.mask.moved(Point2::new(7.0, 7.0), 0.0, Point2::default()));
-    check_no_worse("shifted 10 m", &run(m, Some(shifted)), m, 1.05);
+    check_no_worse("shifted 10 m", shifted, m, 1.05);
 }
 
 #[test]
@@ -148,14 +171,14 @@ fn a_map_rotated_by_5_deg_is_rejected() {
     let corners = m.mask.corners();
     let centre = corners.iter().fold(Point2::default(), |a, c| a + *c).scale(0.25);
     let rotated = Arc::new(m.mask.moved(Point2::default(), 5f64.to_radians(), centre));
-    check_no_worse("rotated 5 deg", &run(m, Some(rotated)), m, 1.05);
+    check_no_worse("rotated 5 deg", rotated, m, 1.05);
 }
 
 #[test]
 fn another_harbours_mask_is_rejected() {
     let m = mission();
     let other = mask_of(&builtin_world("train-marina").unwrap(), m);
-    check_no_worse("another harbour", &run(m, Some(other)), m, 1.05);
+    check_no_worse("another harbour", other, m, 1.05);
 }
 
 #[test]
@@ -164,7 +187,7 @@ fn a_map_with_a_pier_missing_stays_within_the_baseline() {
     let mut w = world();
     w.objects.retain(|o| !(o.id == "pier-1" || o.id.starts_with("pier-1-")));
     let outdated = mask_of(&w, m);
-    check_no_worse("pier-1 missing", &run(m, Some(outdated)), m, 1.0);
+    check_no_worse("pier-1 missing", outdated, m, 1.0);
 }
 
 #[test]
