@@ -267,12 +267,12 @@ impl OverheadRegistration for NetworkRegistration {
             self.alignment.config().voxel_size_m,
         );
         seconds.push(("synthetic outline", now() - t1));
-        let r = self.alignment.align(&source, candidate, now, &mut seconds).and_then(|mut r| {
+        let r = self.alignment.align(self.name(), &source, candidate, now, &mut seconds).and_then(|mut r| {
             let f = self.sigma_floor;
             let floor = Mat3::from_diagonal(&Tangent::new(f[0] * f[0], f[1] * f[1], f[2] * f[2]));
             let covariance = (r.information + Mat3::identity() * 1e-9).try_inverse().ok_or("degenerate information")?;
             r.information = (covariance + floor).try_inverse().ok_or("degenerate information")?;
-            Ok(Registration { by: self.name(), ..r })
+            Ok(r)
         });
         (r, seconds)
     }

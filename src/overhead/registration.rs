@@ -107,9 +107,11 @@ impl OutlineAlignment {
         &self.config
     }
 
-    /// Registers `source` (sonar frame) to `candidate`, adding its stages to `seconds`.
+    /// Registers `source` (sonar frame) to `candidate` for the registration `by`, adding its
+    /// stages to `seconds`.
     pub fn align(
         &self,
+        by: &'static str,
         source: &[Point2],
         candidate: &CandidateImage,
         now: &dyn Fn() -> f64,
@@ -157,7 +159,7 @@ impl OutlineAlignment {
             overlap,
             source_points: source.len(),
             target_points: target.points.len(),
-            by: "",
+            by,
         })
     }
 }
@@ -187,8 +189,8 @@ impl OverheadRegistration for DirectRegistration {
         if candidate.points.len() < self.alignment.config.min_source_points {
             return (Err("too few sonar points"), seconds);
         }
-        let r = self.alignment.align(&candidate.points, candidate, now, &mut seconds);
-        (r.map(|r| Registration { by: self.name(), ..r }), seconds)
+        let r = self.alignment.align(self.name(), &candidate.points, candidate, now, &mut seconds);
+        (r, seconds)
     }
 }
 
@@ -297,6 +299,11 @@ mod tests {
         DirectRegistration::new(AlignmentConfig::default()).register(&candidate(centres), &|| 0.0).0
     }
 
+    /// Pilings every 1.8 m: a shift by one spacing fits as well as the truth.
+    fn lattice() -> Vec<Point2> {
+        (-10..=10).flat_map(|i| (-10..=10).map(move |j| Point2::new(1.8 * i as f64, 1.8 * j as f64))).collect()
+    }
+
     fn scattered_pilings() -> Vec<Point2> {
         let mut x = 0x9e37_79b9_7f4a_7c15u64;
         let mut next = || {
@@ -310,10 +317,7 @@ mod tests {
 
     #[test]
     fn a_lattice_of_pilings_is_ambiguous_and_an_irregular_field_is_not() {
-        // Pilings every 1.8 m: a shift by one spacing fits as well as the truth.
-        let lattice: Vec<Point2> =
-            (-10..=10).flat_map(|i| (-10..=10).map(move |j| Point2::new(1.8 * i as f64, 1.8 * j as f64))).collect();
-        assert_eq!(register(&lattice).err(), Some("ambiguous"));
+        assert_eq!(register(&lattice()).err(), Some("ambiguous"));
         // The same number of pilings scattered: one pose fits.
         let r = register(&scattered_pilings()).expect("an irregular field registers");
         assert!(r.correction.translation().norm() < 0.3, "{:?}", r.correction);
@@ -336,9 +340,7 @@ mod tests {
         let (r, seconds) = either(strict).register(&c, &|| 0.0);
         assert!(r.is_ok() && icps(&seconds) == 2, "{r:?} {seconds:?}");
         // Both reject: the second's reason.
-        let lattice: Vec<Point2> =
-            (-10..=10).flat_map(|i| (-10..=10).map(move |j| Point2::new(1.8 * i as f64, 1.8 * j as f64))).collect();
-        let (r, _) = either(strict).register(&candidate(&lattice), &|| 0.0);
+        let (r, _) = either(strict).register(&candidate(&lattice()), &|| 0.0);
         assert_eq!(r.err(), Some("ambiguous"));
     }
 }
