@@ -92,6 +92,11 @@ def registrations(d, method_dir):
             yield [float(f[1])] + [float(v) for v in f[3:10]], g, f[-1] == "true", f[10]
 
 
+def wrong(position_m, heading_deg):
+    """A wrong factor: more than 1 m or 2 deg from the truth."""
+    return position_m > 1.0 or heading_deg > 2.0
+
+
 def factor_errors(d, method_dir):
     """Position (m) and heading (deg) errors of the accepted overhead-image factors against the truth
     at their keyframes, with the registration that found each."""
@@ -131,8 +136,7 @@ def one(work, world, trajectory, seed, config, methods, outlines=False, reuse=Fa
         out[method] = json.load(open(os.path.join(o, "report.json")))
         errors = factor_errors(d, o)
         out[method]["factor_errors"] = errors
-        # "Wrong": more than 1 m or 2 deg from the truth.
-        out[method]["wrong_accepted"] = sum(p > 1.0 or y > 2.0 for p, y, _ in errors)
+        out[method]["wrong_accepted"] = sum(wrong(p, y) for p, y, _ in errors)
         out[method]["registrations"] = carving_error_removed(d, o)
     out["floor"] = fix_floor(d, methods[0])
     return trajectory, seed, out
@@ -193,9 +197,9 @@ def main():
                 continue
             q = lambda v, p: sorted(v)[int(p * (len(v) - 1))]
             pos, yaw = [e[0] for e in some], [e[1] for e in some]
-            wrong = sum(p > 1.0 or y > 2.0 for p, y, _ in some)
+            n_wrong = sum(wrong(p, y) for p, y, _ in some)
             print(
-                f"  {m if by is None else '  by ' + by}: {len(some)} factors ({wrong} wrong); position median {q(pos, 0.5):.2f} m, "
+                f"  {m if by is None else '  by ' + by}: {len(some)} factors ({n_wrong} wrong); position median {q(pos, 0.5):.2f} m, "
                 f"p90 {q(pos, 0.9):.2f} m, max {max(pos):.2f} m; heading median {q(yaw, 0.5):.2f} deg, p90 {q(yaw, 0.9):.2f} deg, "
                 f"max {max(yaw):.2f} deg"
             )

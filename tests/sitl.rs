@@ -38,6 +38,15 @@ fn free_udp_port() -> u16 {
     UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
+/// Waits (up to 20 s) until something listens on `port`: binding it then fails.
+fn wait_until_listening(port: u16) {
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    while TcpListener::bind(("127.0.0.1", port)).is_ok() {
+        assert!(std::time::Instant::now() < deadline, "SITL did not open port {port}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 /// One start at a time: each run looks for a free instance number, and two looking at once
 /// could pick the same one. Once its SITL holds SERIAL0, the next may look.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -104,7 +113,7 @@ fn closed_loop(
             .spawn()
             .unwrap(),
     );
-    std::thread::sleep(Duration::from_secs(2));
+    wait_until_listening(serial0);
     drop(starting);
     let _companion = (estimates == Estimates::Oislam).then(|| {
         Reaper(
