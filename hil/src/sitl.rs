@@ -187,6 +187,7 @@ pub fn vehicle_state(world: &World, s: &mav::SIM_STATE_DATA, t: f64) -> VehicleS
         depth: (-s.alt as f64).max(0.0),
         surge: cy * vn + sy * ve,
         sway: -sy * vn + cy * ve,
+        heave: s.vd as f64,
         yaw_rate: s.zgyro as f64,
         accel: Point2::new(s.xacc as f64, s.yacc as f64),
     }

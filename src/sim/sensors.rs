@@ -210,7 +210,8 @@ impl Sensors {
         let sigma = m.dvl_velocity_sigma;
         let vx = v.x + sigma * gauss(&mut self.rng);
         let vy = v.y + sigma * gauss(&mut self.rng);
-        let vz = sigma * gauss(&mut self.rng);
+        // The vertical too: EKF3 fuses all three axes of VISION_POSITION_DELTA.
+        let vz = s.heave + sigma * gauss(&mut self.rng);
         let fom = 0.002 + 0.004 * self.rng.random::<f64>();
         Some(TelemetrySample::Dvl(DvlSample {
             time_boot_s: boot,

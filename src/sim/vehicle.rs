@@ -36,6 +36,9 @@ pub struct VehicleState {
     /// Body-frame velocity: surge (forward) and sway (starboard), m/s.
     pub surge: f64,
     pub sway: f64,
+    /// Down velocity, m/s: 0 in the simulator's missions, which hold their depth; SITL's vehicle
+    /// dives and bobs.
+    pub heave: f64,
     pub yaw_rate: f64,
     /// Body-frame acceleration (forward, starboard), m/s^2, for the IMU.
     pub accel: Point2,
