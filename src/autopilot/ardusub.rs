@@ -104,8 +104,9 @@ impl MavlinkEncoder {
                 )
             }
             TelemetrySample::RawImu(m) => {
-                // milli-g and milligauss.
-                let ([xacc, yacc, zacc], [xmag, ymag, zmag]) = (scaled(m.accel, 1e3 / G), scaled(m.field, 1e3));
+                // milli-g, mrad/s and milligauss.
+                let ([xacc, yacc, zacc], [xgyro, ygyro, zgyro], [xmag, ymag, zmag]) =
+                    (scaled(m.accel, 1e3 / G), scaled(m.gyro, 1e3), scaled(m.field, 1e3));
                 (
                     ap,
                     mav::MavMessage::RAW_IMU(mav::RAW_IMU_DATA {
@@ -113,6 +114,9 @@ impl MavlinkEncoder {
                         xacc,
                         yacc,
                         zacc,
+                        xgyro,
+                        ygyro,
+                        zgyro,
                         xmag,
                         ymag,
                         zmag,

@@ -141,11 +141,12 @@ pub fn sample_of(message: &MavMessage) -> Option<TelemetrySample> {
             accel: [m.xacc, m.yacc, m.zacc].map(|v| v as f64 * G / 1e3),
             gyro: [m.xgyro, m.ygyro, m.zgyro].map(|v| v as f64 / 1e3),
         }),
-        // ArduPilot's RAW_IMU: boot time in microseconds, milli-g, the calibrated field in
+        // ArduPilot's RAW_IMU: boot time in microseconds, milli-g, mrad/s, the calibrated field in
         // milligauss.
         MavMessage::RAW_IMU(m) => TelemetrySample::RawImu(RawImuSample {
             time_boot_s: m.time_usec as f64 * 1e-6,
             accel: [m.xacc, m.yacc, m.zacc].map(|v| v as f64 * G / 1e3),
+            gyro: [m.xgyro, m.ygyro, m.zgyro].map(|v| v as f64 / 1e3),
             field: [m.xmag, m.ymag, m.zmag].map(|v| v as f64 / 1e3),
         }),
         MavMessage::SCALED_PRESSURE2(m) => TelemetrySample::Pressure(PressureSample {
@@ -281,17 +282,18 @@ mod tests {
     }
 
     #[test]
-    fn raw_imu_carries_milli_g_and_milligauss_on_the_boot_clock() {
+    fn raw_imu_carries_milli_g_mrad_s_and_milligauss_on_the_boot_clock() {
         let mag = TelemetrySample::RawImu(RawImuSample {
             time_boot_s: 81.25,
             accel: [0.0, 0.0, -9.80665],
+            gyro: [0.001, -0.002, 0.125],
             field: [0.215, -0.031, 0.402],
         });
         let mut f = MavlinkFramer::new();
         f.push(&MavlinkEncoder::new().encode(&mag));
         let (_, m) = f.next_message().unwrap();
         assert!(
-            matches!(m, MavMessage::RAW_IMU(ref r) if (r.time_usec, r.zacc, r.xmag, r.ymag, r.zmag) == (81_250_000, -1000, 215, -31, 402))
+            matches!(m, MavMessage::RAW_IMU(ref r) if (r.time_usec, r.zacc, r.zgyro, r.xmag, r.ymag, r.zmag) == (81_250_000, -1000, 125, 215, -31, 402))
         );
         assert_eq!(sample_of(&m), Some(mag));
     }

@@ -21,12 +21,13 @@ pub struct ImuSample {
     pub gyro: [f64; 3],
 }
 
-/// RAW_IMU: the first IMU's specific force (m/s^2) and the calibrated magnetic field (gauss),
-/// body FRD. (Some vehicles send SCALED_IMU2 as zeros; RAW_IMU is the first IMU's.)
+/// RAW_IMU: the first IMU's specific force (m/s^2), rates (rad/s) and calibrated magnetic field
+/// (gauss), body FRD. (Some vehicles send SCALED_IMU2 as zeros; RAW_IMU is the first IMU's.)
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RawImuSample {
     pub time_boot_s: f64,
     pub accel: [f64; 3],
+    pub gyro: [f64; 3],
     pub field: [f64; 3],
 }
 

@@ -6,9 +6,14 @@
 //! off the truth while arming and diving and wandered by 10 deg over a route, and a companion
 //! that dead-reckons with it follows it. The magnetometer (RAW_IMU, tilt-compensated with the
 //! gravity's direction, plus the site's declination) is a compass EKF3 has not touched. It is
-//! noisy from sample to sample, so it only sets the slow part: the heading is the AHRS yaw plus
-//! an offset that follows (magnetometer heading - AHRS yaw) with a time constant of tens of
-//! seconds. The gyro-driven AHRS keeps the turns; the magnetometer keeps the heading.
+//! noisy from sample to sample, so it only sets the slow part: the heading is RAW_IMU's gyro
+//! integrated about the vertical plus an offset that follows (magnetometer heading - integrated
+//! yaw) with a time constant of tens of seconds. The gyro keeps the turns; the magnetometer
+//! keeps the heading. Neither ATTITUDE's yaw nor its yaw rate is used while the gyro is there:
+//! EKF3's yaw, pulled by our own positions, wanders on the filter's time scale (in SITL +7 deg
+//! 10 s after arming, -2 deg at 70 s), and its bias-corrected yaw rate, integrated, ran 5-12 deg
+//! off the truth in the 15 s after arming while EKF3 realigned its yaw, against 0.5 deg for the
+//! raw gyro over a minute. Without gyro samples ATTITUDE's yaw increments stand in.
 //!
 //! The tilt comes from the accelerometer (RAW_IMU's specific force, smoothed: at an ROV's
 //! accelerations it points along gravity to a fraction of a degree), not from the AHRS. In SITL
@@ -16,6 +21,7 @@
 //! that turned the magnetometer's heading by 2-4 deg; with the accelerometer's tilt it was
 //! within 0.2 deg (docs/results.md). Without IMU samples the AHRS's roll and pitch stand in.
 
+use crate::autopilot::RawImuSample;
 use crate::geometry::wrap_angle;
 use serde::{Deserialize, Serialize};
 
@@ -73,9 +79,11 @@ pub struct CompassStats {
     /// Restarts of the filter after readings stayed far off for a time constant (an AHRS yaw
     /// reset).
     pub restarts: u64,
-    /// The last offset (degrees) of the magnetometer's heading from the AHRS yaw (put on the
-    /// yaw only with `source = "magnetometer"`).
+    /// How far (degrees) the filtered magnetometer heading was from the AHRS yaw at the last
+    /// fused sample (the heading dead-reckoned with only with `source = "magnetometer"`).
     pub offset_deg: f64,
+    /// The gyro's bias about the vertical that the magnetometer sees, deg/s.
+    pub drift_deg_s: f64,
 }
 
 /// The latest AHRS attitude, on the autopilot's boot clock.
@@ -91,6 +99,49 @@ struct Attitude {
 /// An AHRS or accelerometer sample farther than this from the magnetometer's is not used with it.
 const MAX_ATTITUDE_AGE_S: f64 = 0.2;
 
+/// Longest gap between gyro samples over which the rate is integrated; across a longer one
+/// ATTITUDE's yaw increments stand in. The companion asks for RAW_IMU at 10 Hz; the real tlog's
+/// 2 Hz aliases a vehicle rolling in waves (integrated, the loop read 0.18 deg/s of drift).
+const MAX_INTEGRATION_STEP_S: f64 = 0.2;
+
+/// The heading integrated from the rates, at its last sample.
+#[derive(Debug, Clone, Copy)]
+struct Integrated {
+    yaw: f64,
+    time_boot_s: f64,
+    /// About the vertical, rad/s.
+    rate: f64,
+}
+
+impl Integrated {
+    fn at(&self, time_boot_s: f64) -> f64 {
+        let ahead = (time_boot_s - self.time_boot_s).clamp(-MAX_INTEGRATION_STEP_S, MAX_INTEGRATION_STEP_S);
+        self.yaw + self.rate * ahead
+    }
+}
+
+/// The magnetometer heading minus the integrated one: it drifts as the gyro's bias integrates.
+#[derive(Debug, Clone, Copy)]
+struct Offset {
+    value: f64,
+    /// rad/s: the gyro's bias about the vertical, as the magnetometer sees it.
+    drift: f64,
+    /// Samples fused so far, the boot time of the first and of the last.
+    fused: u64,
+    since: f64,
+    time_boot_s: f64,
+}
+
+impl Offset {
+    fn at(&self, time_boot_s: f64, horizon_s: f64) -> f64 {
+        self.value + self.drift * (time_boot_s - self.time_boot_s).clamp(0.0, horizon_s)
+    }
+}
+
+/// The largest gyro bias the offset's drift is let to follow, rad/s (0.2 deg/s: an ArduSub IMU's
+/// calibrated gyro drifts by hundredths).
+const MAX_DRIFT: f64 = 0.2 * std::f64::consts::PI / 180.0;
+
 /// Body FRD specific force (m/s^2) to roll and pitch: at rest it is (0, 0, -g) when level.
 fn tilt_of(f: [f64; 3]) -> Option<(f64, f64)> {
     let [x, y, z] = f;
@@ -104,10 +155,14 @@ pub struct CompassHeading {
     /// From the autopilot's COMPASS_DEC, radians, when the configuration gives none.
     autopilot_declination: Option<f64>,
     attitude: Option<Attitude>,
+    /// Seeded with the AHRS yaw; the offset absorbs where it starts.
+    integrated: Option<Integrated>,
+    /// Boot time of the last gyro sample, and whether it came within an integration step of the
+    /// one before (the stream is fast enough to integrate).
+    last_gyro: Option<(f64, bool)>,
     /// The smoothed specific force and its boot time.
     specific_force: Option<([f64; 3], f64)>,
-    /// (offset, samples fused so far, boot time of the last fused sample).
-    offset: Option<(f64, u64, f64)>,
+    offset: Option<Offset>,
     /// Since when every reading has been too far off to fuse.
     disturbed_since: Option<f64>,
     pub stats: CompassStats,
@@ -119,6 +174,8 @@ impl CompassHeading {
             config,
             autopilot_declination: None,
             attitude: None,
+            integrated: None,
+            last_gyro: None,
             specific_force: None,
             offset: None,
             disturbed_since: None,
@@ -152,13 +209,70 @@ impl CompassHeading {
         self.config.declination_deg.map(f64::to_radians).or(self.autopilot_declination)
     }
 
-    /// An ATTITUDE sample; returns the yaw to dead-reckon with.
+    /// A RAW_IMU sample: its specific force, its gyro and its magnetometer, in that order.
+    pub fn add_raw_imu(&mut self, m: &RawImuSample) {
+        self.add_specific_force(m.time_boot_s, m.accel);
+        self.add_gyro(m.time_boot_s, m.gyro);
+        self.add_magnetometer(m.time_boot_s, m.field);
+    }
+
+    /// Body FRD rates, rad/s: integrated about the vertical, tilted by the accelerometer's roll
+    /// and pitch (the AHRS's without it).
+    fn add_gyro(&mut self, time_boot_s: f64, gyro: [f64; 3]) {
+        // All three exactly zero: a vehicle that leaves RAW_IMU's gyro unfilled.
+        if !(time_boot_s.is_finite() && gyro.iter().all(|v| v.is_finite())) || gyro == [0.0; 3] {
+            return;
+        }
+        let Some((roll, pitch, _)) = self.tilt(time_boot_s) else { return };
+        let rate = (gyro[1] * roll.sin() + gyro[2] * roll.cos()) / pitch.cos().max(0.1);
+        let within = self.last_gyro.is_some_and(|(g, _)| (time_boot_s - g).abs() <= MAX_INTEGRATION_STEP_S);
+        self.integrated = Some(match self.integrated {
+            None => Integrated { yaw: self.attitude.map_or(0.0, |a| a.yaw), time_boot_s, rate },
+            Some(i) if time_boot_s <= i.time_boot_s => i,
+            Some(i) if within => {
+                let dt = time_boot_s - i.time_boot_s;
+                Integrated { yaw: wrap_angle(i.yaw + 0.5 * (i.rate + rate) * dt), time_boot_s, rate }
+            }
+            // Since the last gyro sample, ATTITUDE's increments carried it.
+            Some(i) => Integrated { yaw: i.at(time_boot_s), time_boot_s, rate },
+        });
+        self.last_gyro = Some((time_boot_s, within));
+    }
+
+    /// The gyro, not the AHRS, carries the heading at `time_boot_s`.
+    fn gyro_live(&self, time_boot_s: f64) -> bool {
+        self.last_gyro.is_some_and(|(g, fast)| fast && (time_boot_s - g).abs() <= MAX_INTEGRATION_STEP_S)
+    }
+
+    /// Roll and pitch at `time_boot_s`: the accelerometer's, else (true with them) the AHRS's.
+    fn tilt(&self, time_boot_s: f64) -> Option<(f64, f64, bool)> {
+        let fresh = |t: f64| (time_boot_s - t).abs() <= MAX_ATTITUDE_AGE_S;
+        let accelerometer = self.specific_force.filter(|(_, t)| fresh(*t)).and_then(|(f, _)| tilt_of(f));
+        accelerometer.map(|(r, p)| (r, p, false)).or_else(|| {
+            let a = self.attitude.filter(|a| fresh(a.time_boot_s))?;
+            Some((a.roll, a.pitch, true))
+        })
+    }
+
+    /// An ATTITUDE sample (`yaw_rate`: ATTITUDE's yawspeed); returns the yaw to dead-reckon with.
     pub fn add_attitude(&mut self, time_boot_s: f64, roll: f64, pitch: f64, yaw: f64, yaw_rate: f64) -> f64 {
         if [time_boot_s, roll, pitch, yaw, yaw_rate].iter().all(|v| v.is_finite()) {
+            if !self.gyro_live(time_boot_s) {
+                let previous = self.attitude.filter(|a| a.time_boot_s < time_boot_s);
+                self.integrated = Some(match (self.integrated, previous) {
+                    (Some(i), Some(a)) => {
+                        Integrated { yaw: wrap_angle(i.yaw + wrap_angle(yaw - a.yaw)), time_boot_s, rate: yaw_rate }
+                    }
+                    (Some(i), None) => i,
+                    (None, _) => Integrated { yaw, time_boot_s, rate: yaw_rate },
+                });
+            }
             self.attitude = Some(Attitude { time_boot_s, roll, pitch, yaw, yaw_rate });
         }
-        match (self.config.source, self.offset) {
-            (HeadingSource::Magnetometer, Some((offset, _, _))) => wrap_angle(yaw + offset),
+        match (self.config.source, self.offset, self.integrated) {
+            (HeadingSource::Magnetometer, Some(o), Some(i)) => {
+                wrap_angle(i.at(time_boot_s) + o.at(time_boot_s, self.config.time_constant_s))
+            }
             _ => yaw,
         }
     }
@@ -170,26 +284,26 @@ impl CompassHeading {
             self.stats.without_declination += 1;
             return;
         };
-        let Some(a) = self.attitude.filter(|a| (time_boot_s - a.time_boot_s).abs() <= MAX_ATTITUDE_AGE_S) else {
+        let (Some(a), Some(i)) =
+            (self.attitude.filter(|a| (time_boot_s - a.time_boot_s).abs() <= MAX_ATTITUDE_AGE_S), self.integrated)
+        else {
             self.stats.without_attitude += 1;
             return;
         };
-        let accelerometer = self
-            .specific_force
-            .filter(|(_, t)| (time_boot_s - t).abs() <= MAX_ATTITUDE_AGE_S)
-            .and_then(|(f, _)| tilt_of(f));
-        let (roll, pitch) = accelerometer.unwrap_or_else(|| {
-            self.stats.tilt_from_ahrs += 1;
-            (a.roll, a.pitch)
-        });
+        let Some((roll, pitch, from_ahrs)) = self.tilt(time_boot_s) else { return };
+        self.stats.tilt_from_ahrs += from_ahrs as u64;
         let Some(magnetic) = tilt_compensated_heading(field, roll, pitch) else {
             self.stats.degenerate += 1;
             return;
         };
-        let ahrs_yaw = a.yaw + a.yaw_rate * (time_boot_s - a.time_boot_s);
-        let measured = wrap_angle(magnetic + declination - ahrs_yaw);
-        let (offset, n, last) = self.offset.unwrap_or((measured, 0, time_boot_s));
-        let innovation = wrap_angle(measured - offset);
+        let integrated = i.at(time_boot_s);
+        let measured = wrap_angle(magnetic + declination - integrated);
+        let tau = self.config.time_constant_s.max(1e-3);
+        let o =
+            self.offset.unwrap_or(Offset { value: measured, drift: 0.0, fused: 0, since: time_boot_s, time_boot_s });
+        let predicted = o.at(time_boot_s, tau);
+        let innovation = wrap_angle(measured - predicted);
+        let n = o.fused;
         if n > 0 && innovation.abs() > self.config.max_innovation_deg.to_radians() {
             self.stats.disturbed += 1;
             let since = *self.disturbed_since.get_or_insert(time_boot_s);
@@ -201,13 +315,25 @@ impl CompassHeading {
             return;
         }
         self.disturbed_since = None;
-        // The mean of the first samples, then a fading memory of the time constant.
-        let dt = (time_boot_s - last).clamp(0.0, self.config.time_constant_s);
-        let gain = (1.0 / (n + 1) as f64).max(1.0 - (-dt / self.config.time_constant_s.max(1e-3)).exp());
-        let offset = wrap_angle(offset + gain * innovation);
-        self.offset = Some((offset, n + 1, time_boot_s));
+        // The mean of the first samples, then a fading memory of the time constant; the drift
+        // is the integral term of the loop (PI: s^2 + s/tau + 1/(2 tau^2), damping 0.7), once
+        // the first time constant has passed (before, the mean is still settling).
+        let dt = (time_boot_s - o.time_boot_s).clamp(0.0, tau);
+        let gain = (1.0 / (n + 1) as f64).max(1.0 - (-dt / tau).exp());
+        // Only the gyro has a bias to learn: the AHRS's increments, standing in, are already held
+        // to a compass, and what the loop would learn from them is the magnetometer's noise.
+        let settled = time_boot_s - o.since >= tau;
+        let drift = match (self.gyro_live(time_boot_s), settled && dt > 0.0) {
+            (false, _) => 0.0,
+            (true, true) => (o.drift + innovation * dt / (2.0 * tau * tau)).clamp(-MAX_DRIFT, MAX_DRIFT),
+            (true, false) => o.drift,
+        };
+        let value = wrap_angle(predicted + gain * innovation);
+        self.offset = Some(Offset { value, drift, fused: n + 1, since: o.since, time_boot_s });
         self.stats.fused += 1;
-        self.stats.offset_deg = offset.to_degrees();
+        self.stats.drift_deg_s = drift.to_degrees();
+        let ahrs_yaw = a.yaw + a.yaw_rate * (time_boot_s - a.time_boot_s);
+        self.stats.offset_deg = wrap_angle(integrated + value - ahrs_yaw).to_degrees();
     }
 }
 
@@ -245,40 +371,84 @@ mod tests {
     }
 
     #[test]
-    fn the_filter_keeps_the_ahrs_turns_and_the_magnetometer_s_heading() {
+    fn the_heading_keeps_the_gyro_s_turns_and_the_magnetometer_s_heading_not_the_ahrs_s_wander() {
         let declination = -12.3f64.to_radians();
         let mut c = CompassHeading::new(HeadingConfig {
             source: HeadingSource::Magnetometer,
             declination_deg: Some(declination.to_degrees()),
             ..Default::default()
         });
-        // The truth turns at 2 deg/s; the AHRS is 8 deg off from 30 s on (EKF3 pulled away).
-        let truth = |t: f64| wrap_angle(0.5 + 2f64.to_radians() * t);
-        let ahrs_error = |t: f64| if t < 30.0 { 0.0 } else { 8f64.to_radians() };
-        let mut worst_late = 0.0f64;
-        for i in 0..2000 {
+        // The truth turns at 2 deg/s at a roll of 0.1 and a pitch of -0.05 rad. The AHRS's yaw
+        // wanders by 6 deg over a minute (EKF3 pulled by external navigation) and steps by 8 deg
+        // at 30 s (a yaw reset); its yaw rate is 0.5 deg/s off (a bias estimate gone wrong).
+        let (roll, pitch, rate) = (0.1f64, -0.05f64, 2f64.to_radians());
+        let truth = |t: f64| wrap_angle(0.5 + rate * t);
+        let ahrs_error = |t: f64| {
+            6f64.to_radians() * (t * std::f64::consts::TAU / 60.0).sin()
+                + if t < 30.0 { 0.0 } else { 8f64.to_radians() }
+        };
+        // The body rates of that turn, the gyro 0.05 deg/s off about the vertical: the offset's
+        // drift takes it up within a few time constants (without, the heading would lag by
+        // 0.05 deg/s x 20 s = 1 deg for good).
+        let bias = 0.05f64.to_radians();
+        let gyro = [-rate * pitch.sin(), rate * roll.sin() * pitch.cos(), (rate + bias) * roll.cos() * pitch.cos()];
+        let (mut worst, mut worst_late) = (0.0f64, 0.0f64);
+        for i in 0..4000 {
             let t = i as f64 * 0.05;
             let ahrs = truth(t) + ahrs_error(t);
-            let yaw = c.add_attitude(t, 0.1, -0.05, wrap_angle(ahrs), 2f64.to_radians());
-            if i % 5 == 0 {
+            let yaw = c.add_attitude(t, roll, pitch, wrap_angle(ahrs), rate + 0.5f64.to_radians());
+            if i % 2 == 0 {
                 // Magnetometer noise of about 2 deg, deterministic.
                 let noise = 2f64.to_radians() * ((i as f64 * 0.7).sin());
-                c.add_magnetometer(t, reading(0.1, -0.05, truth(t) - declination + noise));
+                c.add_raw_imu(&RawImuSample {
+                    time_boot_s: t,
+                    accel: specific_force(roll, pitch),
+                    gyro,
+                    field: reading(roll, pitch, truth(t) - declination + noise),
+                });
             }
-            if t > 30.0 + 5.0 * c.config.time_constant_s {
-                worst_late = worst_late.max(wrap_angle(yaw - truth(t)).abs());
+            let error = wrap_angle(yaw - truth(t)).abs();
+            if i > 10 {
+                worst = worst.max(error);
             }
-            if t < 29.0 && i > 10 {
-                assert!(
-                    wrap_angle(yaw - truth(t)).abs() < 0.6f64.to_radians(),
-                    "{t}: {}",
-                    (yaw - truth(t)).to_degrees()
-                );
+            if t > 120.0 {
+                worst_late = worst_late.max(error);
             }
         }
-        assert!(worst_late < 0.6f64.to_radians(), "{}", worst_late.to_degrees());
-        assert!((c.stats.offset_deg + 8.0).abs() < 0.6, "{:?}", c.stats);
-        assert_eq!(c.stats.fused, 400);
+        assert!(
+            worst < 1f64.to_radians() && worst_late < 0.2f64.to_radians(),
+            "{} {}",
+            worst.to_degrees(),
+            worst_late.to_degrees()
+        );
+        assert!((c.stats.drift_deg_s + 0.05).abs() < 0.02, "{:?}", c.stats);
+        // What the heading and the AHRS differ by at the end: the AHRS's error.
+        let end = ahrs_error(3998.0 * 0.05).to_degrees();
+        assert!((c.stats.offset_deg + end).abs() < 0.6, "{} {:?}", end, c.stats);
+        assert_eq!((c.stats.fused, c.stats.tilt_from_ahrs), (2000, 0));
+    }
+
+    #[test]
+    fn without_gyro_samples_the_ahrs_yaw_carries_the_turns() {
+        let mut c = CompassHeading::new(HeadingConfig {
+            source: HeadingSource::Magnetometer,
+            declination_deg: Some(0.0),
+            ..Default::default()
+        });
+        c.add_attitude(0.0, 0.0, 0.0, 0.2, 0.0);
+        c.add_magnetometer(0.0, reading(0.0, 0.0, 0.3));
+        // The AHRS turns by 0.5 rad with a yaw rate that says nothing (zero); the offset of 0.1 stays.
+        c.add_attitude(0.1, 0.0, 0.0, 0.45, 0.0);
+        let yaw = c.add_attitude(0.2, 0.0, 0.0, 0.7, 0.0);
+        assert!((yaw - 0.8).abs() < 1e-9, "{yaw}");
+        // RAW_IMU's gyro left at zero is no gyro.
+        c.add_raw_imu(&RawImuSample {
+            time_boot_s: 0.25,
+            accel: [0.0, 0.0, -9.8],
+            gyro: [0.0; 3],
+            field: reading(0.0, 0.0, 0.8),
+        });
+        assert!((c.add_attitude(0.3, 0.0, 0.0, 0.9, 0.0) - 1.0).abs() < 1e-3, "{:?}", c.stats);
     }
 
     /// The specific force a level-ish vehicle at rest measures: gravity's reaction, body FRD.

@@ -315,10 +315,7 @@ impl Feeder {
                             let yaw = self.compass.add_attitude(a.time_boot_s, a.roll, a.pitch, a.yaw, a.yaw_rate);
                             self.slam.add_attitude(t, yaw, a.yaw_rate)
                         }
-                        Some(TelemetrySample::RawImu(m)) => {
-                            self.compass.add_specific_force(m.time_boot_s, m.accel);
-                            self.compass.add_magnetometer(m.time_boot_s, m.field)
-                        }
+                        Some(TelemetrySample::RawImu(m)) => self.compass.add_raw_imu(&m),
                         Some(TelemetrySample::Dvl(d)) => {
                             // Reports lost on the link took their displacement with them: the
                             // vehicle is taken to have kept this report's velocity over them.
