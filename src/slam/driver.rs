@@ -395,6 +395,9 @@ impl Slam {
         self.stats.keyframes += 1;
         for m in std::mem::take(&mut self.queued_global) {
             self.timed("global", |s| s.global.insert(m, &mut s.graph, &s.values));
+            if let Some(revision) = self.global.proposed_revision(&self.values) {
+                self.timed("global", |s| s.global.revise(&revision, &mut s.graph, &mut s.values, &s.config.optimizer));
+            }
         }
         self.add_keyframe_factors(k, dr);
         self.timed("optimize", |s| s.optimize());

@@ -4,9 +4,16 @@
 //! current estimate under the marginal covariance, measurements are kept only when enough of
 //! them agree with each other through the odometry between them (as PCM does for loop
 //! closures), and the factor carries a robust kernel.
+//!
+//! The gate trusts the estimate, so factors accepted wrongly (a pair one pier finger off that
+//! happened to agree) move it and then shut the right ones out. The right ones still agree with
+//! each other: once enough measurements outside the gate agree, and accepted factors contradict
+//! them, the graph is asked without those factors (`Revision`). Where the gate then lets the
+//! newcomers in, the contradicted factors are withdrawn; a wrong map's measurements contradict
+//! no factor, only the estimate, and never get this far.
 
 use super::pcm::{CHI2_3DOF_99, maximum_clique};
-use super::pose_graph::{NoiseModel, PoseGraph, RobustKernel, Values};
+use super::pose_graph::{Factor, LmParams, NoiseModel, PoseGraph, RobustKernel, Values};
 use crate::geometry::{Mat3, Pose2, Tangent};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -24,6 +31,8 @@ pub struct GlobalFactorConfig {
     pub min_consistent: usize,
     /// Odometry uncertainty per keyframe between two measurements (sigmas), for their check.
     pub odometry_sigmas: [f64; 3],
+    /// Accepted factors this many keyframes back may be withdrawn by a revision (0: no revisions).
+    pub revision_keyframes: usize,
     /// Largest heading disagreement with the estimate, degrees. The estimate's heading rests on
     /// the compass (about 1 deg): a measurement further off comes from a map that is turned.
     pub max_heading_disagreement_deg: f64,
@@ -38,6 +47,7 @@ impl Default for GlobalFactorConfig {
             window_keyframes: 20,
             min_consistent: 3,
             odometry_sigmas: [0.1, 0.1, 0.005],
+            revision_keyframes: 60,
             max_heading_disagreement_deg: 3.0,
             kernel: RobustKernel::Cauchy { k: 1.0 },
         }
@@ -56,6 +66,11 @@ pub struct GlobalMeasurement {
 pub struct GlobalStats {
     pub received: u64,
     pub accepted: u64,
+    /// Accepted, then withdrawn by a revision.
+    pub withdrawn: u64,
+    /// Revisions tried, and those that held.
+    pub revisions_tried: u64,
+    pub revisions_held: u64,
     /// Rejections by reason.
     pub rejected: BTreeMap<String, u64>,
 }
@@ -65,8 +80,20 @@ pub struct GlobalStats {
 pub struct GlobalFactors {
     config: GlobalFactorConfig,
     window: Vec<(GlobalMeasurement, bool)>,
+    /// Recent measurements the gate shut out.
+    challengers: Vec<GlobalMeasurement>,
+    /// A measurement joined the challengers since the last revision was looked for.
+    challenged: bool,
     pub accepted: Vec<GlobalMeasurement>,
     pub stats: GlobalStats,
+}
+
+/// Accepted factors that agreeing measurements outside the gate contradict, and those
+/// measurements: to be tried in a graph without the former.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Revision {
+    pub withdraw: Vec<GlobalMeasurement>,
+    pub admit: Vec<GlobalMeasurement>,
 }
 
 impl GlobalFactors {
@@ -93,21 +120,17 @@ impl GlobalFactors {
             self.reject("unknown keyframe");
             return false;
         }
-        let Some(marginal) = graph.marginal_covariances(values, &[m.key]).ok().and_then(|mut v| v.pop()) else {
-            self.reject("no marginal");
-            return false;
-        };
-        let e = values.at(m.key).local(&m.pose);
-        if e[2].abs() > c.max_heading_disagreement_deg.to_radians() {
-            self.reject("heading disagrees");
-            return false;
-        }
-        if mahalanobis2(&e, &(marginal + m.covariance)) > c.gate_chi2 {
-            self.reject("outside the gate");
+        let oldest = m.key.saturating_sub(c.window_keyframes);
+        if let Err(why) = self.gate(&m, graph, values) {
+            self.reject(why);
+            if why == OUTSIDE_THE_GATE {
+                self.challengers.retain(|w| w.key >= oldest);
+                self.challengers.push(m);
+                self.challenged = true;
+            }
             return false;
         }
         // Measurements that leave the window unconfirmed were never consistent with enough others.
-        let oldest = m.key.saturating_sub(c.window_keyframes);
         let expired = self.window.iter().filter(|(w, done)| w.key < oldest && !done).count();
         for _ in 0..expired {
             self.reject("inconsistent with the others");
@@ -139,6 +162,102 @@ impl GlobalFactors {
         added
     }
 
+    /// Whether the current estimate admits `m`: its heading near the estimate's, its pose within
+    /// the Mahalanobis gate under the estimate's marginal covariance.
+    fn gate(&self, m: &GlobalMeasurement, graph: &mut PoseGraph, values: &Values) -> Result<(), &'static str> {
+        let c = self.config;
+        let marginal =
+            graph.marginal_covariances(values, &[m.key]).ok().and_then(|mut v| v.pop()).ok_or("no marginal")?;
+        let e = values.at(m.key).local(&m.pose);
+        if e[2].abs() > c.max_heading_disagreement_deg.to_radians() {
+            return Err("heading disagrees");
+        }
+        if mahalanobis2(&e, &(marginal + m.covariance)) > c.gate_chi2 {
+            return Err(OUTSIDE_THE_GATE);
+        }
+        Ok(())
+    }
+
+    /// After a measurement was shut out: when enough of those shut out agree with each other,
+    /// and outnumber the accepted factors of the last `revision_keyframes` that contradict
+    /// (disagree with most of) them, those factors and these measurements.
+    pub fn proposed_revision(&mut self, values: &Values) -> Option<Revision> {
+        if !std::mem::take(&mut self.challenged) || self.config.revision_keyframes == 0 {
+            return None;
+        }
+        let n = self.challengers.len();
+        let adj: Vec<Vec<bool>> = (0..n)
+            .map(|i| {
+                (0..n).map(|j| i != j && self.consistent(&self.challengers[i], &self.challengers[j], values)).collect()
+            })
+            .collect();
+        let set = maximum_clique(&adj);
+        if set.len() < self.config.min_consistent.max(1) {
+            return None;
+        }
+        let admit: Vec<GlobalMeasurement> = set.iter().map(|&i| self.challengers[i]).collect();
+        let newest = admit.iter().map(|m| m.key).max()?;
+        let withdraw: Vec<GlobalMeasurement> = self
+            .accepted
+            .iter()
+            .filter(|a| a.key + self.config.revision_keyframes >= newest)
+            .filter(|a| 2 * admit.iter().filter(|m| !self.consistent(a, m, values)).count() > admit.len())
+            .copied()
+            .collect();
+        (!withdraw.is_empty() && withdraw.len() < admit.len()).then_some(Revision { withdraw, admit })
+    }
+
+    /// Optimises `graph` without the factors `revision` would withdraw. Where the gate then
+    /// admits enough of the newcomers, they enter, the others stay out, and true; else the
+    /// graph and `values` are put back as they were.
+    pub fn revise(
+        &mut self,
+        revision: &Revision,
+        graph: &mut PoseGraph,
+        values: &mut Values,
+        params: &LmParams,
+    ) -> bool {
+        let c = self.config;
+        self.stats.revisions_tried += 1;
+        let kernel = c.kernel;
+        let removed = graph.remove_where(|f| {
+            revision
+                .withdraw
+                .iter()
+                .any(|m| matches!(f, Factor::Prior(p) if p.key == m.key && p.prior == m.pose && p.kernel == kernel))
+        });
+        let admitted: Vec<GlobalMeasurement> = match graph.optimize(values, params) {
+            Ok((trial, _)) => {
+                let admitted: Vec<GlobalMeasurement> =
+                    revision.admit.iter().filter(|m| self.gate(m, graph, &trial).is_ok()).copied().collect();
+                if admitted.len() >= c.min_consistent.max(1) {
+                    *values = trial;
+                }
+                admitted
+            }
+            Err(_) => Vec::new(),
+        };
+        if admitted.len() < c.min_consistent.max(1) {
+            for f in removed {
+                graph.add(f);
+            }
+            return false;
+        }
+        self.stats.revisions_held += 1;
+        self.stats.withdrawn += revision.withdraw.len() as u64;
+        self.accepted.retain(|a| !revision.withdraw.contains(a));
+        self.window.retain(|(w, _)| !revision.withdraw.contains(w));
+        self.challengers.retain(|m| !admitted.contains(m));
+        for m in admitted {
+            if let Some(noise) = NoiseModel::from_covariance(&m.covariance) {
+                graph.add_robust_prior(m.key, m.pose, noise, kernel);
+                self.accepted.push(m);
+                self.stats.accepted += 1;
+            }
+        }
+        true
+    }
+
     /// Whether `b`, carried to `a`'s keyframe by the current estimate of the motion between
     /// them, agrees with `a`.
     fn consistent(&self, a: &GlobalMeasurement, b: &GlobalMeasurement, values: &Values) -> bool {
@@ -151,6 +270,8 @@ impl GlobalFactors {
     }
 }
 
+const OUTSIDE_THE_GATE: &str = "outside the gate";
+
 fn mahalanobis2(e: &Tangent, cov: &Mat3) -> f64 {
     cov.try_inverse().map_or(f64::INFINITY, |inf| (e.transpose() * inf * e)[(0, 0)])
 }
@@ -158,6 +279,7 @@ fn mahalanobis2(e: &Tangent, cov: &Mat3) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::slam::pose_graph::PriorFactor;
 
     fn chain(n: usize) -> (PoseGraph, Values) {
         let mut g = PoseGraph::new();
@@ -196,6 +318,7 @@ mod tests {
             assert!(!f.insert(m(k, 10.0), &mut g, &v));
         }
         assert_eq!(f.stats.rejected.get("outside the gate"), Some(&10));
+        assert_eq!(f.proposed_revision(&v), None, "they contradict the estimate, no factor");
         // Scattered ones (a repetitive marina's wrong matches) never find two partners.
         for (k, dx) in [(12, 1.2), (13, -1.2), (14, 0.0)] {
             assert!(!f.insert(m(k, dx), &mut g, &v));
@@ -218,5 +341,74 @@ mod tests {
         assert_eq!(f.stats.rejected.get("outside the gate"), Some(&1));
         assert!(f.insert(m(7, 0.0), &mut g, &v), "a consistent one joins the accepted set at once");
         assert_eq!(f.stats.accepted, 4);
+    }
+
+    fn optimized(g: &mut PoseGraph, v: &Values) -> Values {
+        g.optimize(v, &LmParams::default()).unwrap().0
+    }
+
+    fn priors_at(g: &PoseGraph, dx: f64) -> usize {
+        g.factors
+            .iter()
+            .filter(|f| matches!(f, Factor::Prior(p) if p.key > 0 && (p.prior.x - p.key as f64 - dx).abs() < 1e-9))
+            .count()
+    }
+
+    #[test]
+    fn a_wrong_set_that_shut_out_the_right_ones_is_withdrawn_once_they_outnumber_it() {
+        let (mut g, mut v) = chain(40);
+        let mut f = GlobalFactors::new(GlobalFactorConfig::default());
+        // Early on, the estimate known to a metre: three that agree, 1.8 m off, get in.
+        for k in 2..5 {
+            f.insert(m(k, 1.8), &mut g, &v);
+        }
+        assert_eq!(f.stats.accepted, 3);
+        v = optimized(&mut g, &v);
+        // The right ones are now outside the gate; three of them do not yet outnumber the three.
+        for k in 6..9 {
+            assert!(!f.insert(m(k, 0.0), &mut g, &v));
+        }
+        assert_eq!(f.proposed_revision(&v), None);
+        assert!(!f.insert(m(9, 0.0), &mut g, &v));
+        let revision = f.proposed_revision(&v).expect("four against three");
+        assert_eq!(revision.withdraw.iter().map(|w| w.key).collect::<Vec<_>>(), [2, 3, 4]);
+        assert!(f.revise(&revision, &mut g, &mut v, &LmParams::default()));
+        assert_eq!((f.stats.withdrawn, f.stats.revisions_held), (3, 1));
+        assert_eq!(f.accepted.iter().map(|a| a.key).collect::<Vec<_>>(), [6, 7, 8, 9]);
+        assert_eq!((priors_at(&g, 1.8), priors_at(&g, 0.0)), (0, 4));
+        v = optimized(&mut g, &v);
+        assert!((v.at(20).x - 20.0).abs() < 0.1, "{:?}", v.at(20));
+    }
+
+    #[test]
+    fn right_factors_outnumbering_a_wrong_set_stay_and_a_failed_revision_changes_nothing() {
+        let (mut g, mut v) = chain(40);
+        let mut f = GlobalFactors::new(GlobalFactorConfig::default());
+        for k in 2..7 {
+            f.insert(m(k, 0.0), &mut g, &v);
+        }
+        v = optimized(&mut g, &v);
+        for k in 8..13 {
+            assert!(!f.insert(m(k, 1.8), &mut g, &v));
+        }
+        assert_eq!(f.proposed_revision(&v), None, "five against five");
+        // A revision the gate then refuses (a tight initial prior holds the estimate where the
+        // right ones had it) puts everything back.
+        let (mut g2, mut v2) = chain(40);
+        g2.factors[0] = Factor::Prior(PriorFactor {
+            key: 0,
+            prior: Pose2::IDENTITY,
+            noise: NoiseModel::from_sigmas(0.1, 0.1, 0.01),
+            kernel: RobustKernel::None,
+        });
+        let mut f2 = GlobalFactors::new(GlobalFactorConfig::default());
+        for k in 2..5 {
+            f2.insert(m(k, 0.0), &mut g2, &v2);
+        }
+        v2 = optimized(&mut g2, &v2);
+        let (before, n) = (v2.clone(), g2.factors.len());
+        let revision = Revision { withdraw: f2.accepted.clone(), admit: (8..12).map(|k| m(k, 1.8)).collect() };
+        assert!(!f2.revise(&revision, &mut g2, &mut v2, &LmParams::default()));
+        assert_eq!((v2, g2.factors.len(), f2.accepted.len(), f2.stats.withdrawn), (before, n, 3, 0));
     }
 }

@@ -357,6 +357,17 @@ impl PoseGraph {
         self.add(Factor::Prior(PriorFactor { key, prior, noise, kernel }));
     }
 
+    /// Removes and returns the factors `pick` selects; the sparsity pattern is built anew.
+    pub fn remove_where(&mut self, mut pick: impl FnMut(&Factor) -> bool) -> Vec<Factor> {
+        let (removed, kept): (Vec<Factor>, Vec<Factor>) =
+            std::mem::take(&mut self.factors).into_iter().partition(|f| pick(f));
+        self.factors = kept;
+        if !removed.is_empty() {
+            self.structure = None;
+        }
+        removed
+    }
+
     pub fn add_between(&mut self, key1: Key, key2: Key, measured: Pose2, noise: NoiseModel, kernel: RobustKernel) {
         self.add(Factor::Between(BetweenFactor { key1, key2, measured, noise, kernel }));
     }
