@@ -172,8 +172,10 @@ fn ardusub_sitl_flies_the_route_on_oislam() {
     // the carrot's pace, at depth. `FollowReport::failures` (whose unit test shows that a vehicle
     // that never armed, or crept, fails it) holds the full bar: 90 % of the planned distance at
     // 80 % of the planned speed, a cross-track mean of 1 m and depth within 0.3 m. With the
-    // heading from the magnetometer, tilt-compensated by the accelerometer, two runs were 0.25
-    // and 0.18 m off the route (1.15 m with the AHRS's tilt, 1.6-4 m with the AHRS's heading).
+    // heading from the gyro held to the magnetometer and the DVL's vertical velocity, seven runs
+    // were 0.27-0.45 m off the route. Before the DVL reported its vertical velocity, one run in
+    // five (and one in CI) went 2.5-3.6 m off: the DVL said it did not sink while it dived, EKF3's
+    // lane held that height, the vehicle went on down to 12 m, out of the DVL's range.
     let (ekf, armed) = (r["ekf_external_nav_s"].as_f64(), r["armed_s"].as_f64());
     assert!(ekf.zip(armed).is_some_and(|(e, a)| e <= a), "never armed after EKF3 took the estimates: {r:#}");
     assert_eq!(r["failures"].as_array().map(Vec::len), Some(0), "not flown as planned: {r:#}");
