@@ -6,7 +6,7 @@
 //! closures), and the factor carries a robust kernel.
 //!
 //! The gate trusts the estimate, so factors accepted wrongly (a pair one pier finger off that
-//! happened to agree) move it and then shut the right ones out. The right ones still agree with
+//! happened to agree, or a few turned by 2-3 deg) move it and then shut the right ones out. The right ones still agree with
 //! each other: once enough measurements outside the gate agree, and accepted factors contradict
 //! them, the graph is asked without those factors (`Revision`). Where the gate then lets the
 //! newcomers in, the contradicted factors are withdrawn; a wrong map's measurements contradict
@@ -123,7 +123,7 @@ impl GlobalFactors {
         let oldest = m.key.saturating_sub(c.window_keyframes);
         if let Err(why) = self.gate(&m, graph, values) {
             self.reject(why);
-            if why == OUTSIDE_THE_GATE {
+            if why == OUTSIDE_THE_GATE || why == HEADING_DISAGREES {
                 self.challengers.retain(|w| w.key >= oldest);
                 self.challengers.push(m);
                 self.challenged = true;
@@ -170,7 +170,7 @@ impl GlobalFactors {
             graph.marginal_covariances(values, &[m.key]).ok().and_then(|mut v| v.pop()).ok_or("no marginal")?;
         let e = values.at(m.key).local(&m.pose);
         if e[2].abs() > c.max_heading_disagreement_deg.to_radians() {
-            return Err("heading disagrees");
+            return Err(HEADING_DISAGREES);
         }
         if mahalanobis2(&e, &(marginal + m.covariance)) > c.gate_chi2 {
             return Err(OUTSIDE_THE_GATE);
@@ -271,6 +271,7 @@ impl GlobalFactors {
 }
 
 const OUTSIDE_THE_GATE: &str = "outside the gate";
+const HEADING_DISAGREES: &str = "heading disagrees";
 
 fn mahalanobis2(e: &Tangent, cov: &Mat3) -> f64 {
     cov.try_inverse().map_or(f64::INFINITY, |inf| (e.transpose() * inf * e)[(0, 0)])
@@ -410,5 +411,28 @@ mod tests {
         let revision = Revision { withdraw: f2.accepted.clone(), admit: (8..12).map(|k| m(k, 1.8)).collect() };
         assert!(!f2.revise(&revision, &mut g2, &mut v2, &LmParams::default()));
         assert_eq!((v2, g2.factors.len(), f2.accepted.len(), f2.stats.withdrawn), (before, n, 3, 0));
+    }
+
+    #[test]
+    fn right_ones_shut_out_by_the_heading_gate_challenge_too() {
+        let (mut g, mut v) = chain(40);
+        let mut f = GlobalFactors::new(GlobalFactorConfig::default());
+        let turned = |k: usize, deg: f64| GlobalMeasurement {
+            pose: Pose2 { yaw: deg.to_radians(), ..m(k, 0.0).pose },
+            ..m(k, 0.0)
+        };
+        for k in 2..5 {
+            f.insert(turned(k, 2.9), &mut g, &v);
+        }
+        assert_eq!(f.stats.accepted, 3, "2.9 deg: inside the heading gate of an estimate known to 1 deg");
+        v = optimized(&mut g, &v);
+        // The estimate now turned by them, the right ones disagree by more than 3 deg.
+        for k in 6..10 {
+            assert!(!f.insert(turned(k, -2.5), &mut g, &v));
+        }
+        assert_eq!(f.stats.rejected.get("heading disagrees"), Some(&4));
+        let revision = f.proposed_revision(&v).expect("four against three");
+        assert!(f.revise(&revision, &mut g, &mut v, &LmParams::default()));
+        assert_eq!(f.accepted.iter().map(|a| a.key).collect::<Vec<_>>(), [6, 7, 8, 9]);
     }
 }
