@@ -106,7 +106,8 @@ impl GlobalFactors {
     }
 
     /// Gates `m`, checks it against the window, and adds to `graph` every measurement of the
-    /// largest consistent set that is not in it yet. True when factors were added.
+    /// largest consistent set that is not in it yet. True when factors were added. One the gate
+    /// shuts out joins the challengers (`proposed_revision`).
     pub fn insert(&mut self, m: GlobalMeasurement, graph: &mut PoseGraph, values: &Values) -> bool {
         let c = self.config;
         self.stats.received += 1;
