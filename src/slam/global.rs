@@ -138,41 +138,49 @@ impl GlobalFactors {
         }
         self.window.retain(|(w, _)| w.key >= oldest);
         self.window.push((m, false));
-        let n = self.window.len();
-        let adj: Vec<Vec<bool>> = (0..n)
-            .map(|i| (0..n).map(|j| i != j && self.consistent(&self.window[i].0, &self.window[j].0, values)).collect())
-            .collect();
-        let set = maximum_clique(&adj);
+        let window: Vec<GlobalMeasurement> = self.window.iter().map(|(w, _)| *w).collect();
+        let set = self.agreeing(&window, values);
         if set.len() < c.min_consistent.max(1) {
             return false;
         }
         let mut added = false;
         for i in set {
-            let (w, done) = &mut self.window[i];
-            if *done {
-                continue;
-            }
-            *done = true;
-            if let Some(noise) = NoiseModel::from_covariance(&w.covariance) {
-                graph.add_robust_prior(w.key, w.pose, noise, c.kernel);
-                self.accepted.push(*w);
-                self.stats.accepted += 1;
-                added = true;
+            if !std::mem::replace(&mut self.window[i].1, true) {
+                added |= self.enter(window[i], graph);
             }
         }
         added
+    }
+
+    /// The largest set of `ms` that agree pairwise (`consistent`), as indices.
+    fn agreeing(&self, ms: &[GlobalMeasurement], values: &Values) -> Vec<usize> {
+        let adj: Vec<Vec<bool>> = (0..ms.len())
+            .map(|i| (0..ms.len()).map(|j| i != j && self.consistent(&ms[i], &ms[j], values)).collect())
+            .collect();
+        maximum_clique(&adj)
+    }
+
+    /// `m` as a robust prior in `graph` and among the accepted; false for a covariance that is
+    /// no covariance.
+    fn enter(&mut self, m: GlobalMeasurement, graph: &mut PoseGraph) -> bool {
+        let Some(noise) = NoiseModel::from_covariance(&m.covariance) else { return false };
+        graph.add_robust_prior(m.key, m.pose, noise, self.config.kernel);
+        self.accepted.push(m);
+        self.stats.accepted += 1;
+        true
     }
 
     /// Whether the current estimate admits `m`: its heading near the estimate's, its pose within
     /// the Mahalanobis gate under the estimate's marginal covariance.
     fn gate(&self, m: &GlobalMeasurement, graph: &mut PoseGraph, values: &Values) -> Result<(), &'static str> {
         let c = self.config;
-        let marginal =
-            graph.marginal_covariances(values, &[m.key]).ok().and_then(|mut v| v.pop()).ok_or("no marginal")?;
         let e = values.at(m.key).local(&m.pose);
         if e[2].abs() > c.max_heading_disagreement_deg.to_radians() {
             return Err(HEADING_DISAGREES);
         }
+        // Only then the marginal: it costs a factorisation.
+        let marginal =
+            graph.marginal_covariances(values, &[m.key]).ok().and_then(|mut v| v.pop()).ok_or("no marginal")?;
         if mahalanobis2(&e, &(marginal + m.covariance)) > c.gate_chi2 {
             return Err(OUTSIDE_THE_GATE);
         }
@@ -186,13 +194,7 @@ impl GlobalFactors {
         if !std::mem::take(&mut self.challenged) || self.config.revision_keyframes == 0 {
             return None;
         }
-        let n = self.challengers.len();
-        let adj: Vec<Vec<bool>> = (0..n)
-            .map(|i| {
-                (0..n).map(|j| i != j && self.consistent(&self.challengers[i], &self.challengers[j], values)).collect()
-            })
-            .collect();
-        let set = maximum_clique(&adj);
+        let set = self.agreeing(&self.challengers, values);
         if set.len() < self.config.min_consistent.max(1) {
             return None;
         }
@@ -227,34 +229,25 @@ impl GlobalFactors {
                 .iter()
                 .any(|m| matches!(f, Factor::Prior(p) if p.key == m.key && p.prior == m.pose && p.kernel == kernel))
         });
-        let admitted: Vec<GlobalMeasurement> = match graph.optimize(values, params) {
-            Ok((trial, _)) => {
-                let admitted: Vec<GlobalMeasurement> =
-                    revision.admit.iter().filter(|m| self.gate(m, graph, &trial).is_ok()).copied().collect();
-                if admitted.len() >= c.min_consistent.max(1) {
-                    *values = trial;
-                }
-                admitted
-            }
-            Err(_) => Vec::new(),
-        };
-        if admitted.len() < c.min_consistent.max(1) {
+        let trial = graph.optimize(values, params).ok().map(|(trial, _)| {
+            let admitted: Vec<GlobalMeasurement> =
+                revision.admit.iter().filter(|m| self.gate(m, graph, &trial).is_ok()).copied().collect();
+            (trial, admitted)
+        });
+        let Some((trial, admitted)) = trial.filter(|(_, admitted)| admitted.len() >= c.min_consistent.max(1)) else {
             for f in removed {
                 graph.add(f);
             }
             return false;
-        }
+        };
+        *values = trial;
         self.stats.revisions_held += 1;
         self.stats.withdrawn += revision.withdraw.len() as u64;
         self.accepted.retain(|a| !revision.withdraw.contains(a));
         self.window.retain(|(w, _)| !revision.withdraw.contains(w));
         self.challengers.retain(|m| !admitted.contains(m));
         for m in admitted {
-            if let Some(noise) = NoiseModel::from_covariance(&m.covariance) {
-                graph.add_robust_prior(m.key, m.pose, noise, kernel);
-                self.accepted.push(m);
-                self.stats.accepted += 1;
-            }
+            self.enter(m, graph);
         }
         true
     }
