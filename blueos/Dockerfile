@@ -16,7 +16,7 @@ RUN case "$TARGETARCH" in \
       *) echo "no build for $TARGETARCH" >&2; exit 1 ;; \
     esac \
  && .ci/cross build "$target" \
- && blueos/rootfs.sh "$target" "target/$target/cross/oislam" /rootfs
+ && blueos/rootfs.sh "$target" "target/$target/release/oislam" /rootfs
 
 FROM debian:bookworm-slim
 # Where the sources are published (owner/name on GitHub), for BlueOS's readme and links.
