@@ -20,8 +20,14 @@
 //! EKF3's pitch sat 1 deg off for the first 90 s of flight, and at an inclination of 66 deg
 //! that turned the magnetometer's heading by 2-4 deg; with the accelerometer's tilt it was
 //! within 0.2 deg (docs/results.md). Without IMU samples the AHRS's roll and pitch stand in.
+//!
+//! Dead reckoning turns the DVL's velocities with the integrated rates alone, whatever the
+//! source: from one keyframe to the next the gyro is good to hundredths of a degree, where an
+//! AHRS or compass heading carries its slow error (magnetic disturbances near steel, 1 deg and
+//! more) into every step. The absolute heading goes to the graph as a factor on its own, with
+//! that slow error as a bias the overhead-image factors calibrate.
 
-use crate::autopilot::RawImuSample;
+use crate::autopilot::{ImuSample, RawImuSample};
 use crate::geometry::wrap_angle;
 use serde::{Deserialize, Serialize};
 
@@ -84,6 +90,25 @@ pub struct CompassStats {
     pub offset_deg: f64,
     /// The gyro's bias about the vertical that the magnetometer sees, deg/s.
     pub drift_deg_s: f64,
+}
+
+/// The heading at one ATTITUDE sample, for its two uses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Heading {
+    /// What dead reckoning turns the DVL's velocities with: the rates integrated (an IMU's gyro
+    /// where one streams fast enough, else ATTITUDE's yaw increments), started at the absolute
+    /// heading. Smooth from step to step; its slow drift is the graph's to take out.
+    pub dead_reckoning: f64,
+    /// Against north, for the graph's heading factor: ATTITUDE's yaw, or with
+    /// `source = "magnetometer"` the integrated yaw held to the magnetometer.
+    pub absolute: f64,
+}
+
+/// Which message a gyro sample came in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum GyroStream {
+    RawImu,
+    ScaledImu2,
 }
 
 /// The latest AHRS attitude, on the autopilot's boot clock.
@@ -157,9 +182,12 @@ pub struct CompassHeading {
     attitude: Option<Attitude>,
     /// Seeded with the AHRS yaw; the offset absorbs where it starts.
     integrated: Option<Integrated>,
-    /// Boot time of the last gyro sample, and whether it came within an integration step of the
-    /// one before (the stream is fast enough to integrate).
-    last_gyro: Option<(f64, bool)>,
+    /// Boot time of the last gyro sample integrated, whether it came within an integration step
+    /// of the one before (the stream is fast enough to integrate), and its stream: one stream is
+    /// integrated at a time, the other only stands in when it stops.
+    last_gyro: Option<(f64, bool, GyroStream)>,
+    /// Dead reckoning's heading minus the integrated yaw, fixed when both first exist.
+    dead_reckoning_start: Option<f64>,
     /// The smoothed specific force and its boot time.
     specific_force: Option<([f64; 3], f64)>,
     offset: Option<Offset>,
@@ -176,6 +204,7 @@ impl CompassHeading {
             attitude: None,
             integrated: None,
             last_gyro: None,
+            dead_reckoning_start: None,
             specific_force: None,
             offset: None,
             disturbed_since: None,
@@ -212,20 +241,30 @@ impl CompassHeading {
     /// A RAW_IMU sample: its specific force, its gyro and its magnetometer, in that order.
     pub fn add_raw_imu(&mut self, m: &RawImuSample) {
         self.add_specific_force(m.time_boot_s, m.accel);
-        self.add_gyro(m.time_boot_s, m.gyro);
+        self.add_gyro(m.time_boot_s, m.gyro, GyroStream::RawImu);
         self.add_magnetometer(m.time_boot_s, m.field);
+    }
+
+    /// A SCALED_IMU2 sample (the second IMU): its specific force and its gyro.
+    pub fn add_imu(&mut self, m: &ImuSample) {
+        self.add_specific_force(m.time_boot_s, m.accel);
+        self.add_gyro(m.time_boot_s, m.gyro, GyroStream::ScaledImu2);
     }
 
     /// Body FRD rates, rad/s: integrated about the vertical, tilted by the accelerometer's roll
     /// and pitch (the AHRS's without it).
-    fn add_gyro(&mut self, time_boot_s: f64, gyro: [f64; 3]) {
-        // All three exactly zero: a vehicle that leaves RAW_IMU's gyro unfilled.
+    fn add_gyro(&mut self, time_boot_s: f64, gyro: [f64; 3], stream: GyroStream) {
+        // All three exactly zero: a vehicle that leaves the message's gyro unfilled.
         if !(time_boot_s.is_finite() && gyro.iter().all(|v| v.is_finite())) || gyro == [0.0; 3] {
+            return;
+        }
+        // Two IMUs' samples interleaved would integrate each one's bias by turns.
+        if self.last_gyro.is_some_and(|(_, _, s)| s != stream) && self.gyro_live(time_boot_s) {
             return;
         }
         let Some((roll, pitch, _)) = self.tilt(time_boot_s) else { return };
         let rate = (gyro[1] * roll.sin() + gyro[2] * roll.cos()) / pitch.cos().max(0.1);
-        let within = self.last_gyro.is_some_and(|(g, _)| (time_boot_s - g).abs() <= MAX_INTEGRATION_STEP_S);
+        let within = self.last_gyro.is_some_and(|(g, ..)| (time_boot_s - g).abs() <= MAX_INTEGRATION_STEP_S);
         self.integrated = Some(match self.integrated {
             None => Integrated { yaw: self.attitude.map_or(0.0, |a| a.yaw), time_boot_s, rate },
             Some(i) if time_boot_s <= i.time_boot_s => i,
@@ -236,12 +275,12 @@ impl CompassHeading {
             // Since the last gyro sample, ATTITUDE's increments carried it.
             Some(i) => Integrated { yaw: i.at(time_boot_s), time_boot_s, rate },
         });
-        self.last_gyro = Some((time_boot_s, within));
+        self.last_gyro = Some((time_boot_s, within, stream));
     }
 
     /// The gyro, not the AHRS, carries the heading at `time_boot_s`.
     fn gyro_live(&self, time_boot_s: f64) -> bool {
-        self.last_gyro.is_some_and(|(g, fast)| fast && (time_boot_s - g).abs() <= MAX_INTEGRATION_STEP_S)
+        self.last_gyro.is_some_and(|(g, fast, _)| fast && (time_boot_s - g).abs() <= MAX_INTEGRATION_STEP_S)
     }
 
     /// Roll and pitch at `time_boot_s`: the accelerometer's, else (true with them) the AHRS's.
@@ -254,27 +293,46 @@ impl CompassHeading {
         })
     }
 
-    /// An ATTITUDE sample (`yaw_rate`: ATTITUDE's yawspeed); returns the yaw to dead-reckon with.
-    pub fn add_attitude(&mut self, time_boot_s: f64, roll: f64, pitch: f64, yaw: f64, yaw_rate: f64) -> f64 {
-        if [time_boot_s, roll, pitch, yaw, yaw_rate].iter().all(|v| v.is_finite()) {
-            if !self.gyro_live(time_boot_s) {
-                let previous = self.attitude.filter(|a| a.time_boot_s < time_boot_s);
-                self.integrated = Some(match (self.integrated, previous) {
-                    (Some(i), Some(a)) => {
-                        Integrated { yaw: wrap_angle(i.yaw + wrap_angle(yaw - a.yaw)), time_boot_s, rate: yaw_rate }
-                    }
-                    (Some(i), None) => i,
-                    (None, _) => Integrated { yaw, time_boot_s, rate: yaw_rate },
-                });
-            }
-            self.attitude = Some(Attitude { time_boot_s, roll, pitch, yaw, yaw_rate });
+    /// An ATTITUDE sample (`yaw_rate`: ATTITUDE's yawspeed); returns the heading to dead-reckon
+    /// with and the absolute one.
+    pub fn add_attitude(&mut self, time_boot_s: f64, roll: f64, pitch: f64, yaw: f64, yaw_rate: f64) -> Heading {
+        if ![time_boot_s, roll, pitch, yaw, yaw_rate].iter().all(|v| v.is_finite()) {
+            // Passed on as not finite, for dead reckoning to count and report.
+            return Heading { dead_reckoning: f64::NAN, absolute: f64::NAN };
         }
-        match (self.config.source, self.offset, self.integrated) {
+        if !self.gyro_live(time_boot_s) {
+            let previous = self.attitude.filter(|a| a.time_boot_s < time_boot_s);
+            self.integrated = Some(match (self.integrated, previous) {
+                (Some(i), Some(a)) => {
+                    // Only the part of the increment after the integrated yaw's own time: a
+                    // gyro sample inside the interval has carried it that far.
+                    let share = ((time_boot_s - i.time_boot_s) / (time_boot_s - a.time_boot_s)).clamp(0.0, 1.0);
+                    Integrated {
+                        yaw: wrap_angle(i.yaw + share * wrap_angle(yaw - a.yaw)),
+                        time_boot_s: time_boot_s.max(i.time_boot_s),
+                        rate: yaw_rate,
+                    }
+                }
+                (Some(i), None) => i,
+                (None, _) => Integrated { yaw, time_boot_s, rate: yaw_rate },
+            });
+        }
+        self.attitude = Some(Attitude { time_boot_s, roll, pitch, yaw, yaw_rate });
+        let absolute = match (self.config.source, self.offset, self.integrated) {
             (HeadingSource::Magnetometer, Some(o), Some(i)) => {
                 wrap_angle(i.at(time_boot_s) + o.at(time_boot_s, self.config.time_constant_s))
             }
             _ => yaw,
-        }
+        };
+        let dead_reckoning = match self.integrated {
+            Some(i) => {
+                let integrated = i.at(time_boot_s);
+                let start = *self.dead_reckoning_start.get_or_insert(wrap_angle(absolute - integrated));
+                wrap_angle(integrated + start)
+            }
+            None => absolute,
+        };
+        Heading { dead_reckoning, absolute }
     }
 
     /// A RAW_IMU magnetometer sample (body FRD, any unit) at `time_boot_s`.
@@ -396,7 +454,7 @@ mod tests {
         for i in 0..4000 {
             let t = i as f64 * 0.05;
             let ahrs = truth(t) + ahrs_error(t);
-            let yaw = c.add_attitude(t, roll, pitch, wrap_angle(ahrs), rate + 0.5f64.to_radians());
+            let yaw = c.add_attitude(t, roll, pitch, wrap_angle(ahrs), rate + 0.5f64.to_radians()).absolute;
             if i % 2 == 0 {
                 // Magnetometer noise of about 2 deg, deterministic.
                 let noise = 2f64.to_radians() * ((i as f64 * 0.7).sin());
@@ -439,7 +497,7 @@ mod tests {
         c.add_magnetometer(0.0, reading(0.0, 0.0, 0.3));
         // The AHRS turns by 0.5 rad with a yaw rate that says nothing (zero); the offset of 0.1 stays.
         c.add_attitude(0.1, 0.0, 0.0, 0.45, 0.0);
-        let yaw = c.add_attitude(0.2, 0.0, 0.0, 0.7, 0.0);
+        let yaw = c.add_attitude(0.2, 0.0, 0.0, 0.7, 0.0).absolute;
         assert!((yaw - 0.8).abs() < 1e-9, "{yaw}");
         // RAW_IMU's gyro left at zero is no gyro.
         c.add_raw_imu(&RawImuSample {
@@ -448,7 +506,7 @@ mod tests {
             gyro: [0.0; 3],
             field: reading(0.0, 0.0, 0.8),
         });
-        assert!((c.add_attitude(0.3, 0.0, 0.0, 0.9, 0.0) - 1.0).abs() < 1e-3, "{:?}", c.stats);
+        assert!((c.add_attitude(0.3, 0.0, 0.0, 0.9, 0.0).absolute - 1.0).abs() < 1e-3, "{:?}", c.stats);
     }
 
     /// The specific force a level-ish vehicle at rest measures: gravity's reaction, body FRD.
@@ -482,7 +540,7 @@ mod tests {
                 if with_imu {
                     c.add_specific_force(t, specific_force(0.0, 0.0));
                 }
-                yaw = c.add_attitude(t, 0.0, -1f64.to_radians(), 0.8, 0.0);
+                yaw = c.add_attitude(t, 0.0, -1f64.to_radians(), 0.8, 0.0).absolute;
                 c.add_magnetometer(t, field(0.8));
             }
             (yaw, c.stats)
@@ -498,11 +556,11 @@ mod tests {
         let mut c = CompassHeading::new(HeadingConfig { source: HeadingSource::Magnetometer, ..Default::default() });
         c.add_attitude(1.0, 0.0, 0.0, 0.3, 0.0);
         c.add_magnetometer(1.0, reading(0.0, 0.0, 0.0));
-        assert_eq!(c.add_attitude(1.1, 0.0, 0.0, 0.3, 0.0), 0.3);
+        assert_eq!(c.add_attitude(1.1, 0.0, 0.0, 0.3, 0.0).absolute, 0.3);
         assert_eq!(c.stats.without_declination, 1);
         c.set_autopilot_declination(0.1);
         c.add_magnetometer(1.1, reading(0.0, 0.0, 0.0));
-        assert!((c.add_attitude(1.2, 0.0, 0.0, 0.3, 0.0) - 0.1).abs() < 1e-9);
+        assert!((c.add_attitude(1.2, 0.0, 0.0, 0.3, 0.0).absolute - 0.1).abs() < 1e-9);
         // A reading 90 deg off (a disturbance) is skipped; one without an attitude near it too.
         c.add_magnetometer(1.2, reading(0.0, 0.0, 1.6));
         c.add_magnetometer(5.0, reading(0.0, 0.0, 0.0));
@@ -514,11 +572,45 @@ mod tests {
             c.add_magnetometer(t, reading(0.0, 0.0, 1.6));
         }
         assert_eq!(c.stats.restarts, 1, "{:?}", c.stats);
-        assert!((c.add_attitude(31.1, 0.0, 0.0, 0.3, 0.0) - 1.7).abs() < 1e-6, "{:?}", c.stats);
+        assert!((c.add_attitude(31.1, 0.0, 0.0, 0.3, 0.0).absolute - 1.7).abs() < 1e-6, "{:?}", c.stats);
         // The AHRS source ignores the magnetometer.
         let mut a = CompassHeading::new(HeadingConfig { declination_deg: Some(0.0), ..Default::default() });
         a.add_attitude(1.0, 0.0, 0.0, 0.3, 0.0);
         a.add_magnetometer(1.0, reading(0.0, 0.0, 0.0));
-        assert_eq!(a.add_attitude(1.1, 0.0, 0.0, 0.3, 0.0), 0.3);
+        assert_eq!(a.add_attitude(1.1, 0.0, 0.0, 0.3, 0.0).absolute, 0.3);
+    }
+
+    #[test]
+    fn dead_reckoning_turns_with_the_gyro_not_with_the_ahrs_s_slow_error() {
+        // The AHRS heading carries a slow error (1.5 deg, rising over a minute); SCALED_IMU2's
+        // gyro the truth's turns. Dead reckoning starts at the AHRS heading and follows the
+        // gyro; the absolute heading stays the AHRS's. From 30 s RAW_IMU streams too, its gyro
+        // 0.1 deg/s off: one stream is integrated at a time, so it stands in only once
+        // SCALED_IMU2 stops (at 45 s).
+        let mut c = CompassHeading::new(HeadingConfig::default());
+        let rate = 1f64.to_radians();
+        let truth = |t: f64| 0.4 + rate * t;
+        let ahrs_error = |t: f64| 1.5f64.to_radians() * (t / 60.0).min(1.0);
+        let level = [0.0, 0.0, -9.80665];
+        let mut last = c.add_attitude(0.0, 0.0, 0.0, truth(0.0), rate);
+        assert_eq!(last.dead_reckoning, last.absolute);
+        for i in 1..=1200 {
+            let t = i as f64 * 0.05;
+            if t > 30.0 {
+                let gyro = [0.0, 0.0, rate + 0.1f64.to_radians()];
+                c.add_raw_imu(&RawImuSample { time_boot_s: t, accel: level, gyro, field: [0.0; 3] });
+            }
+            if t <= 45.0 {
+                c.add_imu(&ImuSample { time_boot_s: t, accel: level, gyro: [0.0, 0.0, rate] });
+            }
+            last = c.add_attitude(t, 0.0, 0.0, wrap_angle(truth(t) + ahrs_error(t)), rate);
+            assert!((last.absolute - wrap_angle(truth(t) + ahrs_error(t))).abs() < 1e-12);
+            if t <= 45.0 {
+                assert!(wrap_angle(last.dead_reckoning - truth(t)).abs() < 1e-9, "{t}: {last:?}");
+            }
+        }
+        // The last 15 s on RAW_IMU's gyro: 1.5 deg, against the AHRS's error of 1.5 deg kept out.
+        let drift = wrap_angle(last.dead_reckoning - truth(60.0)).to_degrees();
+        assert!((drift - 1.5).abs() < 0.2, "{drift}");
     }
 }

@@ -4,6 +4,7 @@
 //! keeps the pairwise-consistent ones (PCM), as in the paper.
 
 use super::cfar::{Cfar, CfarConfig};
+use super::compass::Heading;
 use super::dead_reckoning::{DeadReckoning, DeadReckoningConfig};
 use super::global::{GlobalFactorConfig, GlobalFactors, GlobalMeasurement};
 use super::icp::{ConsensusGrid, GuessSearch, Icp, IcpConfig, IcpResult, ScanTarget};
@@ -270,6 +271,9 @@ pub struct Slam {
     /// Absolute measurements waiting for the next keyframe (where they enter the graph).
     queued_global: Vec<GlobalMeasurement>,
     pub global: GlobalFactors,
+    /// Recent (t, absolute heading): the heading factors' measurements, apart from the heading
+    /// dead reckoning turns with.
+    compass: Vec<(f64, f64)>,
 }
 
 fn noise(s: &[f64; 3]) -> NoiseModel {
@@ -295,6 +299,7 @@ impl Slam {
             initial_fix: None,
             queued_global: Vec::new(),
             global: GlobalFactors::new(config.global_factors),
+            compass: Vec::new(),
             config,
         }
     }
@@ -343,8 +348,27 @@ impl Slam {
         t - last.time >= self.config.keyframe.min_interval_s && moved
     }
 
-    pub fn add_attitude(&mut self, t: f64, yaw: f64, yaw_rate: f64) {
-        self.dead_reckoning.add_attitude(t, yaw, yaw_rate);
+    pub fn add_attitude(&mut self, t: f64, heading: Heading, yaw_rate: f64) {
+        self.dead_reckoning.add_attitude(t, heading.dead_reckoning, yaw_rate);
+        if heading.absolute.is_finite() && self.compass.last().is_none_or(|c| t > c.0) {
+            self.compass.push((t, heading.absolute));
+            // A few seconds: keyframes are made from the latest ping.
+            if self.compass.len() > 512 {
+                self.compass.drain(..256);
+            }
+        }
+    }
+
+    /// The absolute heading at `t`, interpolated (or held at the ends).
+    fn compass_at(&self, t: f64) -> Option<f64> {
+        let i = self.compass.partition_point(|c| c.0 < t);
+        let (a, b) = match (i.checked_sub(1).map(|j| self.compass[j]), self.compass.get(i)) {
+            (Some(a), Some(b)) => (a, b),
+            (Some(a), None) => return Some(a.1),
+            (None, b) => return b.map(|b| b.1),
+        };
+        let u = (t - a.0) / (b.0 - a.0);
+        Some(wrap_angle(a.1 + u * wrap_angle(b.1 - a.1)))
     }
 
     pub fn add_dvl(&mut self, t: f64, dt: f64, delta: [f64; 2]) {
@@ -447,7 +471,8 @@ impl Slam {
             }
         }
         if n.heading_sigma_deg > 0.0 {
-            self.add_heading_factor(k, dr.yaw);
+            let measured = self.compass_at(self.keyframes[k].time).unwrap_or(dr.yaw);
+            self.add_heading_factor(k, measured);
         }
     }
 

@@ -312,10 +312,11 @@ impl Feeder {
                         Some(TelemetrySample::Dvl(_)) if link == LinkEvent::Late => self.dvl_late += 1,
                         Some(TelemetrySample::Attitude(a)) => {
                             let t = self.clock.observe(a.time_boot_s, arrival);
-                            let yaw = self.compass.add_attitude(a.time_boot_s, a.roll, a.pitch, a.yaw, a.yaw_rate);
-                            self.slam.add_attitude(t, yaw, a.yaw_rate)
+                            let heading = self.compass.add_attitude(a.time_boot_s, a.roll, a.pitch, a.yaw, a.yaw_rate);
+                            self.slam.add_attitude(t, heading, a.yaw_rate)
                         }
                         Some(TelemetrySample::RawImu(m)) => self.compass.add_raw_imu(&m),
+                        Some(TelemetrySample::Imu(m)) => self.compass.add_imu(&m),
                         Some(TelemetrySample::Dvl(d)) => {
                             // Reports lost on the link took their displacement with them: the
                             // vehicle is taken to have kept this report's velocity over them.
