@@ -1,5 +1,5 @@
-//! The heading the SLAM dead-reckons with: the AHRS yaw as it comes, or the AHRS yaw held to the
-//! magnetometer's own heading by a complementary filter.
+//! The SLAM's headings: the absolute one (the AHRS yaw as it comes, or the integrated yaw held to
+//! the magnetometer's own heading by a complementary filter) and the one it dead-reckons with.
 //!
 //! Why the magnetometer: when EKF3 fuses the companion's positions and velocities (external
 //! navigation), its yaw is no longer independent of ours. In ArduSub SITL it swung up to 9 deg
