@@ -78,7 +78,8 @@ def outlines_map(d):
 
 def registrations(d, method_dir):
     """Each registration of a run's overhead_factors.csv with the truth at its keyframe:
-    (fields, truth row), whether it went into the graph, and which registration found it."""
+    (fields, truth row), whether it went into the graph, which registration found it, and
+    (sonar points, position sigma m, heading sigma deg) of its measurement."""
     csv = os.path.join(method_dir, "overhead_factors.csv")
     if not os.path.exists(csv):
         return
@@ -89,7 +90,7 @@ def registrations(d, method_dir):
         if f[2] == "registered":
             g = truth[min(bisect.bisect_left(times, float(f[1])), len(truth) - 1)]
             # time, north, east, yaw, carved north, east, yaw, overlap
-            yield [float(f[1])] + [float(v) for v in f[3:10]], g, f[-1] == "true", f[10]
+            yield [float(f[1])] + [float(v) for v in f[3:10]], g, f[-1] == "true", f[10], (int(f[11]), float(f[12]), float(f[13]))
 
 
 def wrong(position_m, heading_deg):
@@ -99,12 +100,12 @@ def wrong(position_m, heading_deg):
 
 def factor_errors(d, method_dir):
     """Position (m) and heading (deg) errors of the accepted overhead-image factors against the truth
-    at their keyframes, with the registration that found each."""
+    at their keyframes, with the registration that found each and what it saw."""
     errors = []
-    for (_, n, e, yaw, *_), g, in_graph, by in registrations(d, method_dir):
+    for (_, n, e, yaw, *_), g, in_graph, by, seen in registrations(d, method_dir):
         if in_graph:
             dyaw = math.degrees(math.atan2(math.sin(yaw - g[3]), math.cos(yaw - g[3])))
-            errors.append((math.hypot(n - g[1], e - g[2]), abs(dyaw), by))
+            errors.append((math.hypot(n - g[1], e - g[2]), abs(dyaw), by, seen))
     return errors
 
 
@@ -113,7 +114,7 @@ def carving_error_removed(d, method_dir):
     against the truth, metres, and the share of the carving error left along its own direction
     (0: the registration found the whole offset; 1: it said the estimate was right)."""
     out = []
-    for (_, n, e, _, cn, ce, *_), g, _, _ in registrations(d, method_dir):
+    for (_, n, e, _, cn, ce, *_), g, _, _, _ in registrations(d, method_dir):
         carved, got = (cn - g[1], ce - g[2]), (n - g[1], e - g[2])
         c2 = carved[0] ** 2 + carved[1] ** 2
         left = (got[0] * carved[0] + got[1] * carved[1]) / c2 if c2 > 0.09 else None
@@ -136,7 +137,7 @@ def one(work, world, trajectory, seed, config, methods, outlines=False, reuse=Fa
         out[method] = json.load(open(os.path.join(o, "report.json")))
         errors = factor_errors(d, o)
         out[method]["factor_errors"] = errors
-        out[method]["wrong_accepted"] = sum(wrong(p, y) for p, y, _ in errors)
+        out[method]["wrong_accepted"] = sum(wrong(p, y) for p, y, _, _ in errors)
         out[method]["registrations"] = carving_error_removed(d, o)
     out["floor"] = fix_floor(d, methods[0])
     return trajectory, seed, out
@@ -197,12 +198,19 @@ def main():
                 continue
             q = lambda v, p: sorted(v)[int(p * (len(v) - 1))]
             pos, yaw = [e[0] for e in some], [e[1] for e in some]
-            n_wrong = sum(wrong(p, y) for p, y, _ in some)
+            n_wrong = sum(wrong(p, y) for p, y, _, _ in some)
             print(
                 f"  {m if by is None else '  by ' + by}: {len(some)} factors ({n_wrong} wrong); position median {q(pos, 0.5):.2f} m, "
                 f"p90 {q(pos, 0.9):.2f} m, max {max(pos):.2f} m; heading median {q(yaw, 0.5):.2f} deg, p90 {q(yaw, 0.9):.2f} deg, "
                 f"max {max(yaw):.2f} deg"
             )
+            # What the right and the wrong ones saw: median sonar points and stated sigmas.
+            for verdict, group in (("right", [e for e in some if not wrong(e[0], e[1])]), ("wrong", [e for e in some if wrong(e[0], e[1])])):
+                if group:
+                    print(
+                        f"      {verdict}: sonar points median {q([e[3][0] for e in group], 0.5)}, "
+                        f"stated sigma median {q([e[3][1] for e in group], 0.5):.2f} m, {q([e[3][2] for e in group], 0.5):.2f} deg"
+                    )
     print()
     print("every registration against the truth (all runs): the carving error, what the registration")
     print("left of it, and the share left along its direction (median over carving errors > 0.3 m)")

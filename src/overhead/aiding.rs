@@ -121,6 +121,8 @@ pub struct OverheadFactor {
     /// The estimate the candidate was carved at.
     pub carved_at: Pose2,
     pub overlap: f64,
+    /// The keyframe's CFAR points on the candidate's grid.
+    pub sonar_points: usize,
     /// The registration that found it.
     pub by: &'static str,
 }
@@ -174,7 +176,14 @@ impl OverheadAiding {
         let ad = self.mount.adjoint();
         let covariance = ad * cov_c * ad.transpose();
         let measurement = GlobalMeasurement { key: q.key, pose, covariance };
-        done(Ok(OverheadFactor { measurement, carved_at: q.estimate, overlap: r.overlap, by: r.by }), seconds)
+        let factor = OverheadFactor {
+            measurement,
+            carved_at: q.estimate,
+            overlap: r.overlap,
+            sonar_points: candidate.points.len(),
+            by: r.by,
+        };
+        done(Ok(factor), seconds)
     }
 }
 

@@ -107,20 +107,22 @@ pub fn write_outputs(run: &OfflineRun, config: &SlamConfig, report: &SlamReport,
 }
 
 /// One line per overhead-image query: the keyframe, its time, the registration's verdict and,
-/// when it registered, the measured pose, the pose it was carved at, the overlap and which
-/// registration found it; then whether the factor entered the graph.
+/// when it registered, the measured pose, the pose it was carved at, the overlap, which
+/// registration found it, the keyframe's sonar points and the measurement's sigmas (position:
+/// the root of the position block's trace); then whether the factor entered the graph.
 fn overhead_csv(run: &OfflineRun) -> String {
     let accepted: std::collections::HashSet<usize> = run.slam.global.accepted.iter().map(|m| m.key).collect();
     let mut s = String::from(
-        "keyframe,time,result,north,east,yaw,carved_north,carved_east,carved_yaw,overlap,registration,in_graph\n",
+        "keyframe,time,result,north,east,yaw,carved_north,carved_east,carved_yaw,overlap,registration,\
+         sonar_points,sigma_position_m,sigma_heading_deg,in_graph\n",
     );
     for o in &run.overhead_outcomes {
         let t = run.slam.keyframes.get(o.key).map_or(f64::NAN, |k| k.time);
         match &o.result {
             Ok(f) => {
-                let (m, c) = (f.measurement.pose, f.carved_at);
+                let (m, c, cov) = (f.measurement.pose, f.carved_at, f.measurement.covariance);
                 s.push_str(&format!(
-                    "{},{t:.3},registered,{:.3},{:.3},{:.5},{:.3},{:.3},{:.5},{:.3},{},{}\n",
+                    "{},{t:.3},registered,{:.3},{:.3},{:.5},{:.3},{:.3},{:.5},{:.3},{},{},{:.3},{:.3},{}\n",
                     o.key,
                     m.x,
                     m.y,
@@ -130,10 +132,13 @@ fn overhead_csv(run: &OfflineRun) -> String {
                     c.yaw,
                     f.overlap,
                     f.by,
+                    f.sonar_points,
+                    (cov[(0, 0)] + cov[(1, 1)]).sqrt(),
+                    cov[(2, 2)].sqrt().to_degrees(),
                     accepted.contains(&o.key)
                 ));
             }
-            Err(why) => s.push_str(&format!("{},{t:.3},{why},,,,,,,,,false\n", o.key)),
+            Err(why) => s.push_str(&format!("{},{t:.3},{why},,,,,,,,,,,,false\n", o.key)),
         }
     }
     s
