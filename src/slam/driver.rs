@@ -149,12 +149,12 @@ pub struct SlamConfig {
 pub struct NoiseConfig {
     pub prior_sigmas: [f64; 3],
     /// Dead-reckoning factor between consecutive keyframes (sigmas: m, m, rad). What dead
-    /// reckoning really errs by over a 2 m step: about 0.1 m from the DVL's noise, and a yaw
-    /// change good to about 0.1 deg now that it turns with the integrated gyro (0.0014 rad RMS
-    /// on the fly-throughs, `benches/odometry_error.py`). Twice as loose in position, the
-    /// overhead-image factors could not carry a correction back along the track; 0.01 rad in
-    /// yaw (the AHRS-era value) let a few factors' heading errors bend it
-    /// (`benches/fly_through_table.py` with `[noise]` overrides).
+    /// reckoning really errs by over a 2 m step: about 0.1 m from the DVL's noise. Its yaw
+    /// change errs by 0.0014 rad with the simulator's gyro, which has no bias; 0.002 rad was
+    /// better there but flew ArduSub SITL 0.9-1.0 m off the route (0.3-0.45 m at 0.01 rad),
+    /// likely because dead reckoning does not remove a gyro bias, so the yaw stays loose.
+    /// Twice as loose in position, the overhead-image factors could not carry a correction back
+    /// along the track (`benches/fly_through_table.py` with `[noise]` overrides).
     pub odometry_sigmas: [f64; 3],
     /// The AHRS heading at each keyframe as a factor, degrees (0: none). With a heading bias
     /// (below) this is only its fast, white part; without one it must be wider than the
@@ -182,7 +182,7 @@ impl Default for NoiseConfig {
     fn default() -> Self {
         Self {
             prior_sigmas: [0.1, 0.1, 0.01],
-            odometry_sigmas: [0.1, 0.1, 0.002],
+            odometry_sigmas: [0.1, 0.1, 0.01],
             heading_sigma_deg: 0.5,
             heading_bias_sigma_deg: 1.5,
             heading_bias_correlation_s: 200.0,
