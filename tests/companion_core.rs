@@ -132,6 +132,7 @@ fn with_map() -> CompanionConfig {
             initial_sigma_m: 1.0,
             initial_sigma_deg: 1.0,
             colours: Default::default(),
+            relief: None,
         }),
         ..CompanionConfig::default()
     }

@@ -108,9 +108,8 @@ fn replay_with_the_configured_map_gives_what_slam_with_the_map_gives() {
     let map = oislam::sim::export::write_overhead_map(&world, &camera, start.unwrap(), 3, &dir).unwrap();
     let map_text = toml::to_string(&map).unwrap();
     std::fs::write(dir.join("map.toml"), &map_text).unwrap();
-    let config =
-        format!("[map]\n{}", map_text.replace("[georef]", "[map.georef]").replace("[colours]", "[map.colours]"));
-    std::fs::write(dir.join("companion.toml"), config).unwrap();
+    let config = toml::Table::from_iter([("map".to_string(), toml::Value::try_from(&map).unwrap())]);
+    std::fs::write(dir.join("companion.toml"), toml::to_string(&config).unwrap()).unwrap();
     let r = |p: &Path| p.to_str().unwrap().to_string();
     let (slam, replay) = (dir.join("slam"), dir.join("replay"));
     let text = oislam(&["slam", &r(&rec), "--map", &r(&dir.join("map.toml")), "--out", &r(&slam)]);

@@ -69,9 +69,9 @@ fn the_page_follows_a_replay_in_chromium() {
     std::fs::write(dir.join("channel.toml"), CHANNEL).unwrap();
     oislam(&dir, &["sim", "--world", "val-marina", "--trajectory", "channel.toml", "--out", "sim"]);
     // The companion configuration: the simulation's map as its [map].
-    let map = std::fs::read_to_string(dir.join("sim/map.toml")).unwrap();
-    let map = map.replace("[georef]", "[map.georef]").replace("[colours]", "[map.colours]");
-    std::fs::write(dir.join("sim/companion.toml"), format!("[map]\n{map}")).unwrap();
+    let map: toml::Table = toml::from_str(&std::fs::read_to_string(dir.join("sim/map.toml")).unwrap()).unwrap();
+    let config = toml::Table::from_iter([("map".to_string(), toml::Value::Table(map))]);
+    std::fs::write(dir.join("sim/companion.toml"), toml::to_string(&config).unwrap()).unwrap();
 
     let child = Command::new(env!("CARGO_BIN_EXE_oislam"))
         .current_dir(&dir)

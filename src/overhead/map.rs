@@ -8,6 +8,7 @@
 use super::georef::{Georeference, utm_forward, utm_zone};
 use super::grid::{ImageGrid, MaskClass};
 use super::outlines::{Rasterisation, rasterise_geojson};
+use super::relief::ReliefDisplacement;
 use crate::geometry::Point2;
 use serde::{Deserialize, Serialize};
 use std::io::BufReader;
@@ -475,12 +476,38 @@ impl OverheadMap {
     /// Whether the pixel under NED point `p` is static structure (outside the map: no).
     pub fn structure_at(&self, p: Point2) -> bool {
         let (c, r) = self.transform.ned_to_pixel(p);
-        let (c, r) = (c.round(), r.round());
-        if !(c >= 0.0 && r >= 0.0 && (c as usize) < self.width && (r as usize) < self.height) {
+        if !(c.is_finite() && r.is_finite()) {
             return false;
         }
-        let (c, r) = (c as usize, r as usize);
+        self.structure_pixel(c.round() as i64, r.round() as i64)
+    }
+
+    /// Whether pixel (`col`, `row`) is static structure (off the image: no).
+    pub fn structure_pixel(&self, col: i64, row: i64) -> bool {
+        if !(col >= 0 && row >= 0 && (col as usize) < self.width && (row as usize) < self.height) {
+            return false;
+        }
+        let (c, r) = (col as usize, row as usize);
         self.tiles[(r / TILE) * self.tiles_x + c / TILE].as_ref().is_some_and(|t| t[(r % TILE) * TILE + c % TILE])
+    }
+
+    /// Every structure pixel as (column, row), tile by tile.
+    pub fn structure_pixels(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        self.tiles.iter().enumerate().filter_map(|(i, t)| t.as_ref().map(|t| (i, t))).flat_map(move |(i, t)| {
+            let (c0, r0) = ((i % self.tiles_x) * TILE, (i / self.tiles_x) * TILE);
+            t.iter().enumerate().filter(|(_, s)| **s).map(move |(j, _)| (c0 + j % TILE, r0 + j / TILE))
+        })
+    }
+
+    /// Paints pixel (`col`, `row`) water.
+    pub(crate) fn clear_structure(&mut self, col: usize, row: usize) {
+        let Some(Some(tile)) = self.tiles.get_mut((row / TILE) * self.tiles_x + col / TILE) else { return };
+        let cell = &mut tile[(row % TILE) * TILE + col % TILE];
+        if *cell {
+            *cell = false;
+            self.class_counts[1] -= 1;
+            self.class_counts[0] += 1;
+        }
     }
 
     /// Whether `p` lies on the map at all.
@@ -553,6 +580,9 @@ pub struct MapConfig {
     pub outlines: Option<OutlineSource>,
     #[serde(default)]
     pub colours: MaskColours,
+    /// How the image was taken, to remove relief displacement from its mask (`[relief]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub relief: Option<ReliefDisplacement>,
     /// Where the dive starts, NED metres from the georeference, and the heading in degrees.
     pub initial_north_m: f64,
     pub initial_east_m: f64,
@@ -636,6 +666,12 @@ impl MapConfig {
         if self.overhead_mask.is_some() && self.outlines.is_some() {
             p.push("overhead_mask and outlines: give one source of the mask, not both".into());
         }
+        if let Some(r) = &self.relief {
+            p.extend(r.problems());
+            if self.outlines.is_some() {
+                p.push("relief and outlines: outlines are footprints, relief is removed from an image's mask".into());
+            }
+        }
         if let Some(o) = &self.outlines {
             for (k, v) in [("outlines.resolution_m", o.resolution_m), ("outlines.width_m", o.width_m)] {
                 if !(v.is_finite() && v > 0.0) {
@@ -668,6 +704,10 @@ impl MapConfig {
         let Some(mask) = &self.overhead_mask else { return Ok(None) };
         let mask_path = Path::new(mask);
         let map = OverheadMap::load(mask_path, self.georef, &self.colours)?;
+        let map = match &self.relief {
+            Some(r) => r.remove_from(&map),
+            None => map,
+        };
         if let Some(img) = &self.overhead_image {
             let img_path = Path::new(img);
             let (w, h, image_transform) = raster_georeference(img_path, &self.georef)?;

@@ -11,6 +11,7 @@ pub mod map;
 pub mod network;
 pub mod outlines;
 pub mod registration;
+pub mod relief;
 pub mod tiles;
 
 pub use aiding::{
@@ -20,3 +21,4 @@ pub use aiding::{
 pub use georef::{Georeference, UtmCoordinate, utm_forward, utm_zone};
 pub use grid::{ImageGrid, MaskClass, write_georeference_files};
 pub use map::{MapConfig, MapError, OutlineSource, OverheadMap};
+pub use relief::ReliefDisplacement;
