@@ -490,6 +490,19 @@ fn map_check(file: &Path, preview: Option<PathBuf>) -> Result<()> {
         share(2)
     );
     println!("  {stored} of {tiles} tiles of {} px hold structure", oislam::overhead::map::TILE);
+    if let Some(r) = &c.relief {
+        let as_painted = MapConfig { relief: None, ..c.clone() }.load_mask()?.map_or(0, |m| m.class_counts[1]);
+        let removed = as_painted.saturating_sub(m.class_counts[1]);
+        println!(
+            "  relief displacement removed (camera {:.0} m above north {:.1} m, east {:.1} m; tops {:.2} m up): \
+             {:.1} % of the painted structure",
+            r.camera_altitude_m,
+            r.nadir_north_m,
+            r.nadir_east_m,
+            r.height_m,
+            100.0 * removed as f64 / as_painted.max(1) as f64
+        );
+    }
     println!(
         "  initial fix north {:.2} m, east {:.2} m, heading {:.1} deg (sigma {} m, {} deg)",
         c.initial_north_m, c.initial_east_m, c.initial_heading_deg, c.initial_sigma_m, c.initial_sigma_deg
