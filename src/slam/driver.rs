@@ -10,13 +10,18 @@ use super::global::{GlobalFactorConfig, GlobalFactors, GlobalMeasurement};
 use super::icp::{ConsensusGrid, GuessSearch, Icp, IcpConfig, IcpResult, ScanTarget};
 use super::pcm::{CHI2_3DOF_99, LoopCandidate, maximum_consistent_set};
 use super::pose_graph::{
-    BiasBetweenFactor, BiasPriorFactor, Factor, HeadingFactor, LmParams, NoiseModel, PoseGraph, RobustKernel, Values,
+    BiasBetweenFactor, BiasKey, BiasPriorFactor, Factor, GyroYawFactor, HeadingFactor, LmParams, NoiseModel, PoseGraph,
+    RobustKernel, Values,
 };
 use super::projection::{ProjectionConfig, Projector, voxel_downsample};
 use crate::geometry::{Mat3, Point2, Pose2, Tangent, wrap_angle};
 use crate::sonar::{Fan, PolarImage};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashSet};
+
+/// The odometry's yaw sigma where the turn goes through the gyro's bias instead (radians):
+/// the between factor then carries the translation alone.
+const UNINFORMATIVE_YAW_SIGMA: f64 = 1.0;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -149,12 +154,14 @@ pub struct SlamConfig {
 pub struct NoiseConfig {
     pub prior_sigmas: [f64; 3],
     /// Dead-reckoning factor between consecutive keyframes (sigmas: m, m, rad). What dead
-    /// reckoning really errs by over a 2 m step: about 0.1 m from the DVL's noise. Its yaw
-    /// change errs by 0.0014 rad with the simulator's gyro, which has no bias; 0.002 rad was
-    /// better there but flew ArduSub SITL 0.9-1.0 m off the route (0.3-0.45 m at 0.01 rad),
-    /// likely because dead reckoning does not remove a gyro bias, so the yaw stays loose.
-    /// Twice as loose in position, the overhead-image factors could not carry a correction back
-    /// along the track (`benches/fly_through_table.py` with `[noise]` overrides).
+    /// reckoning really errs by over a 2 m step: about 0.1 m from the DVL's noise, and a turn
+    /// good to about 0.1 deg, since it turns with the integrated gyro (0.0014 rad RMS on the
+    /// fly-throughs, `benches/odometry_error.py`). With a gyro bias in the graph (below) the
+    /// turn goes through it, a `GyroYawFactor` of this yaw sigma; without one it must be looser
+    /// (0.01 rad), or the gyro's drift is held against the compass (ArduSub SITL flew 0.9-1.0 m
+    /// off its route at 0.002 rad without the bias, 0.3-0.45 m at 0.01). Twice as loose in
+    /// position, the overhead-image factors could not carry a correction back along the track
+    /// (`benches/fly_through_table.py` with `[noise]` overrides).
     pub odometry_sigmas: [f64; 3],
     /// The AHRS heading at each keyframe as a factor, degrees (0: none). With a heading bias
     /// (below) this is only its fast, white part; without one it must be wider than the
@@ -166,6 +173,14 @@ pub struct NoiseConfig {
     /// so the heading between structures holds to them rather than to the compass.
     pub heading_bias_sigma_deg: f64,
     pub heading_bias_correlation_s: f64,
+    /// The gyro's bias about the vertical as a first-order Gauss-Markov bias in the graph, which
+    /// the turns between keyframes go through: stationary sigma, deg/s (0: none, the turn is the
+    /// odometry's yaw), and correlation time, seconds. A gyro calibrated at boot keeps a bias of
+    /// about a hundredth of a degree per second that wanders over minutes (SITL's raw gyro
+    /// turned 0.8 deg from the truth in 92 s). At 0.05 deg/s the bias took up the simulator's
+    /// compass error (1 deg, 120 s) as drift and the heading followed the compass again.
+    pub gyro_bias_sigma_deg_s: f64,
+    pub gyro_bias_correlation_s: f64,
     /// Velocity uncertainty while dead reckoning holds the velocity across a DVL dropout, m/s:
     /// widens the odometry (and the scan-match gate) by this times the seconds bridged.
     pub dropout_velocity_sigma_mps: f64,
@@ -182,10 +197,12 @@ impl Default for NoiseConfig {
     fn default() -> Self {
         Self {
             prior_sigmas: [0.1, 0.1, 0.01],
-            odometry_sigmas: [0.1, 0.1, 0.01],
+            odometry_sigmas: [0.1, 0.1, 0.002],
             heading_sigma_deg: 0.5,
             heading_bias_sigma_deg: 1.5,
             heading_bias_correlation_s: 200.0,
+            gyro_bias_sigma_deg_s: 0.01,
+            gyro_bias_correlation_s: 600.0,
             dropout_velocity_sigma_mps: 0.1,
         }
     }
@@ -216,6 +233,9 @@ pub struct Keyframe {
     pub points: Vec<Point2>,
     /// The field of view of the keyframe's ping.
     pub fan: Fan,
+    /// Its compass heading bias and its gyro bias in `Values::biases`, where the graph models them.
+    pub heading_bias: Option<BiasKey>,
+    pub gyro_bias: Option<BiasKey>,
 }
 
 /// Where the dive started in the map frame (NED from the map's georeference) and how well
@@ -417,7 +437,15 @@ impl Slam {
         let points = self.timed("projection", |s| s.projector.filter(&gathered));
         let k = self.keyframes.len();
         let bridged_s = self.dead_reckoning.bridged_s_at(t);
-        self.keyframes.push(Keyframe { time: t, dead_reckoning: dr, bridged_s, points, fan: img.fan() });
+        self.keyframes.push(Keyframe {
+            time: t,
+            dead_reckoning: dr,
+            bridged_s,
+            points,
+            fan: img.fan(),
+            heading_bias: None,
+            gyro_bias: None,
+        });
         self.stats.keyframes += 1;
         for m in std::mem::take(&mut self.queued_global) {
             self.timed("global", |s| s.global.insert(m, &mut s.graph, &s.values));
@@ -454,7 +482,10 @@ impl Slam {
             // directions a scan match cannot see (along a wall). A dropout between them widens it.
             let held = n.dropout_sigma_m(self.keyframes[k].bridged_s - self.keyframes[k - 1].bridged_s);
             let s = n.odometry_sigmas;
-            let sigmas = [s[0].hypot(held), s[1].hypot(held), s[2]];
+            // The turn goes through the gyro's bias where the graph has one; the between factor
+            // then leaves the yaw to it.
+            let yaw_sigma = if n.gyro_bias_sigma_deg_s > 0.0 { UNINFORMATIVE_YAW_SIGMA } else { s[2] };
+            let sigmas = [s[0].hypot(held), s[1].hypot(held), yaw_sigma];
             self.graph.add_between(k - 1, k, odom, noise(&sigmas), RobustKernel::None);
             self.links.push(Link::Odometry { from: k - 1, to: k });
             match self.timed("ssm", |s| s.sequential_scan_match(k, odom, held)) {
@@ -472,10 +503,66 @@ impl Slam {
                 }
             }
         }
+        if n.gyro_bias_sigma_deg_s > 0.0 {
+            self.add_gyro_factor(k);
+        }
         if n.heading_sigma_deg > 0.0 {
             let measured = self.compass_at(self.keyframes[k].time).unwrap_or(dr.yaw);
             self.add_heading_factor(k, measured);
         }
+    }
+
+    /// A Gauss-Markov step from keyframe `k - 1`'s bias to a new one, or the first bias's prior;
+    /// the new bias's key.
+    fn add_bias(
+        &mut self,
+        k: usize,
+        previous: Option<BiasKey>,
+        stationary: f64,
+        correlation_s: f64,
+        floor: f64,
+    ) -> BiasKey {
+        let key = self.values.biases.len();
+        match previous {
+            None => {
+                self.values.insert_bias(key, 0.0);
+                self.graph.add(Factor::BiasPrior(BiasPriorFactor { bias: key, mean: 0.0, sigma: stationary }));
+            }
+            Some(before) => {
+                let dt = (self.keyframes[k].time - self.keyframes[k - 1].time).max(0.0);
+                let phi = (-dt / correlation_s.max(1e-3)).exp();
+                // A floor on the step's sigma: keyframes a moment apart must not weld the biases.
+                let step = (stationary * (1.0 - phi * phi).sqrt()).max(floor);
+                self.values.insert_bias(key, phi * self.values.bias(before));
+                self.graph.add(Factor::BiasBetween(BiasBetweenFactor { bias1: before, bias2: key, phi, sigma: step }));
+            }
+        }
+        key
+    }
+
+    /// Keyframe `k`'s gyro bias and, from the one before, its turn through it.
+    fn add_gyro_factor(&mut self, k: usize) {
+        let n = self.config.noise;
+        let previous = k.checked_sub(1).and_then(|j| self.keyframes[j].gyro_bias);
+        let bias = self.add_bias(k, previous, n.gyro_bias_sigma_deg_s.to_radians(), n.gyro_bias_correlation_s, 1e-6);
+        self.keyframes[k].gyro_bias = Some(bias);
+        if let Some(before) = previous {
+            let (a, b) = (&self.keyframes[k - 1], &self.keyframes[k]);
+            let measured = wrap_angle(b.dead_reckoning.yaw - a.dead_reckoning.yaw);
+            let dt = (b.time - a.time).max(0.0);
+            let sigma = n.odometry_sigmas[2];
+            self.graph.add(Factor::GyroYaw(GyroYawFactor { key1: k - 1, key2: k, bias: before, measured, dt, sigma }));
+        }
+    }
+
+    /// The compass heading biases of the keyframes, radians, where the graph models them.
+    pub fn heading_biases(&self) -> Vec<f64> {
+        self.keyframes.iter().filter_map(|f| f.heading_bias).map(|b| self.values.bias(b)).collect()
+    }
+
+    /// The gyro's bias at the last keyframe, rad/s, where the graph models it.
+    pub fn gyro_bias(&self) -> Option<f64> {
+        self.keyframes.last().and_then(|f| f.gyro_bias).map(|b| self.values.bias(b))
     }
 
     /// The AHRS heading `measured` at keyframe `k`: through keyframe `k`'s heading bias when one
@@ -489,19 +576,14 @@ impl Slam {
             self.graph.add_prior(k, heading, NoiseModel::from_sigmas(1e3, 1e3, sigma));
             return;
         }
-        let stationary = n.heading_bias_sigma_deg.to_radians();
-        if k == 0 {
-            self.values.insert_bias(0, wrap_angle(measured - self.values.at(0).yaw));
-            self.graph.add(Factor::BiasPrior(BiasPriorFactor { bias: 0, mean: 0.0, sigma: stationary }));
-        } else {
-            let dt = (self.keyframes[k].time - self.keyframes[k - 1].time).max(0.0);
-            let phi = (-dt / n.heading_bias_correlation_s.max(1e-3)).exp();
-            // A floor on the step's sigma: keyframes a moment apart must not weld the biases.
-            let step = (stationary * (1.0 - phi * phi).sqrt()).max(1e-4);
-            self.values.insert_bias(k, phi * self.values.bias(k - 1));
-            self.graph.add(Factor::BiasBetween(BiasBetweenFactor { bias1: k - 1, bias2: k, phi, sigma: step }));
+        let previous = k.checked_sub(1).and_then(|j| self.keyframes[j].heading_bias);
+        let bias =
+            self.add_bias(k, previous, n.heading_bias_sigma_deg.to_radians(), n.heading_bias_correlation_s, 1e-4);
+        if previous.is_none() {
+            self.values.insert_bias(bias, wrap_angle(measured - self.values.at(k).yaw));
         }
-        self.graph.add(Factor::Heading(HeadingFactor { key: k, bias: k, measured, sigma }));
+        self.keyframes[k].heading_bias = Some(bias);
+        self.graph.add(Factor::Heading(HeadingFactor { key: k, bias, measured, sigma }));
     }
 
     /// Points of keyframes `keys`, in the frame of keyframe `frame` (current estimates).

@@ -6,9 +6,10 @@
 //! `Log(z^-1 (x1^-1 x2))`, both as in GTSAM, so that errors are directly comparable. The
 //! objective is `sum 0.5 rho(|e|^2_Sigma)`, `rho(s) = s` without a robust kernel.
 //!
-//! Besides poses, `Values` holds scalar heading biases (a compass's slow error), each tied to
-//! poses by `HeadingFactor`s and to the next bias by a Gauss-Markov `BiasBetweenFactor`; in
-//! the linear system they come after all the poses.
+//! Besides poses, `Values` holds scalar biases, each tied to the next by a Gauss-Markov
+//! `BiasBetweenFactor`: a compass's slow heading error, tied to poses by `HeadingFactor`s, and a
+//! gyro's yaw-rate bias, through which `GyroYawFactor`s turn consecutive poses (as an IMU
+//! factor's bias does in GTSAM). In the linear system they come after all the poses.
 //!
 //! The symbolic factorisation (AMD ordering, elimination tree) is kept while the sparsity
 //! pattern is unchanged: across iterations, and across solves while no factor or pose is added.
@@ -21,14 +22,14 @@ use faer::{Mat, Side};
 use thiserror::Error;
 
 pub type Key = usize;
-/// Index of a heading bias in `Values::heading_biases`.
+/// Index of a scalar bias in `Values::biases`.
 pub type BiasKey = usize;
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum GraphError {
     #[error("factor refers to pose {0}, but only {1} poses exist")]
     MissingPose(Key, usize),
-    #[error("factor refers to heading bias {0}, but only {1} biases exist")]
+    #[error("factor refers to bias {0}, but only {1} biases exist")]
     MissingBias(BiasKey, usize),
     #[error("the linear system is not positive definite (unconstrained poses or bad noise models)")]
     NotPositiveDefinite,
@@ -36,11 +37,12 @@ pub enum GraphError {
     Sparse(String),
 }
 
-/// The current estimate of every pose, indexed by key, and of every heading bias (radians).
+/// The current estimate of every pose, indexed by key, and of every scalar bias (a heading's
+/// in radians, a gyro's in rad/s).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Values {
     pub poses: Vec<Pose2>,
-    pub heading_biases: Vec<f64>,
+    pub biases: Vec<f64>,
 }
 
 impl Values {
@@ -60,13 +62,13 @@ impl Values {
         self.poses.is_empty()
     }
     pub fn insert_bias(&mut self, key: BiasKey, bias: f64) {
-        if key >= self.heading_biases.len() {
-            self.heading_biases.resize(key + 1, 0.0);
+        if key >= self.biases.len() {
+            self.biases.resize(key + 1, 0.0);
         }
-        self.heading_biases[key] = bias;
+        self.biases[key] = bias;
     }
     pub fn bias(&self, key: BiasKey) -> f64 {
-        self.heading_biases[key]
+        self.biases[key]
     }
 }
 
@@ -210,6 +212,26 @@ impl HeadingFactor {
     }
 }
 
+/// The turn from `key1` to `key2` as a gyro integrated it over `dt` seconds, reading the true
+/// rate plus the bias `bias` (rad/s): `measured = yaw2 - yaw1 + b dt + white noise`. Without
+/// the bias a tight turn factor holds the gyro's drift against the compass; with it, the
+/// compass and the overhead-image factors calibrate the drift and the turns stay tight.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GyroYawFactor {
+    pub key1: Key,
+    pub key2: Key,
+    pub bias: BiasKey,
+    pub measured: f64,
+    pub dt: f64,
+    pub sigma: f64,
+}
+
+impl GyroYawFactor {
+    pub fn error(&self, x1: &Pose2, x2: &Pose2, b: f64) -> f64 {
+        wrap_angle(x2.yaw - x1.yaw + b * self.dt - self.measured)
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Factor {
     Prior(PriorFactor),
@@ -217,14 +239,15 @@ pub enum Factor {
     Heading(HeadingFactor),
     BiasBetween(BiasBetweenFactor),
     BiasPrior(BiasPriorFactor),
+    GyroYaw(GyroYawFactor),
 }
 
 /// A scalar factor linearised and whitened: residual `e` and the non-zero entries of its
 /// Jacobian row (`j[i]` at column `cols[i]`, the first `len` of them).
 struct ScalarRow {
     e: f64,
-    cols: [usize; 2],
-    j: [f64; 2],
+    cols: [usize; 3],
+    j: [f64; 3],
     len: usize,
 }
 
@@ -236,21 +259,27 @@ impl Factor {
         match *self {
             Factor::Heading(h) => Some(ScalarRow {
                 e: h.error(&values.at(h.key), values.bias(h.bias)) / h.sigma,
-                cols: [3 * h.key + 2, bias_col(h.bias)],
-                j: [1.0 / h.sigma, 1.0 / h.sigma],
+                cols: [3 * h.key + 2, bias_col(h.bias), 0],
+                j: [1.0 / h.sigma, 1.0 / h.sigma, 0.0],
                 len: 2,
             }),
             Factor::BiasBetween(b) => Some(ScalarRow {
                 e: (values.bias(b.bias2) - b.phi * values.bias(b.bias1)) / b.sigma,
-                cols: [bias_col(b.bias1), bias_col(b.bias2)],
-                j: [-b.phi / b.sigma, 1.0 / b.sigma],
+                cols: [bias_col(b.bias1), bias_col(b.bias2), 0],
+                j: [-b.phi / b.sigma, 1.0 / b.sigma, 0.0],
                 len: 2,
             }),
             Factor::BiasPrior(p) => Some(ScalarRow {
                 e: (values.bias(p.bias) - p.mean) / p.sigma,
-                cols: [bias_col(p.bias), 0],
-                j: [1.0 / p.sigma, 0.0],
+                cols: [bias_col(p.bias), 0, 0],
+                j: [1.0 / p.sigma, 0.0, 0.0],
                 len: 1,
+            }),
+            Factor::GyroYaw(y) => Some(ScalarRow {
+                e: y.error(&values.at(y.key1), &values.at(y.key2), values.bias(y.bias)) / y.sigma,
+                cols: [3 * y.key1 + 2, 3 * y.key2 + 2, bias_col(y.bias)],
+                j: [-1.0 / y.sigma, 1.0 / y.sigma, y.dt / y.sigma],
+                len: 3,
             }),
             Factor::Prior(_) | Factor::Between(_) => None,
         }
@@ -373,9 +402,10 @@ impl PoseGraph {
     }
 
     fn check(&self, values: &Values) -> Result<(), GraphError> {
-        let (n, m) = (values.len(), values.heading_biases.len());
+        let (n, m) = (values.len(), values.biases.len());
         for f in &self.factors {
             let (poses, biases): ([Option<Key>; 2], [Option<BiasKey>; 2]) = match *f {
+                Factor::GyroYaw(y) => ([Some(y.key1), Some(y.key2)], [Some(y.bias), None]),
                 Factor::Prior(p) => ([Some(p.key), None], [None, None]),
                 Factor::Between(b) => ([Some(b.key1), Some(b.key2)], [None, None]),
                 Factor::Heading(h) => ([Some(h.key), None], [Some(h.bias), None]),
@@ -404,7 +434,7 @@ impl PoseGraph {
                     let s = (b.noise.sqrt_information * b.error(&values.at(b.key1), &values.at(b.key2))).norm_squared();
                     0.5 * b.kernel.rho(s)
                 }
-                Factor::Heading(_) | Factor::BiasBetween(_) | Factor::BiasPrior(_) => {
+                Factor::Heading(_) | Factor::BiasBetween(_) | Factor::BiasPrior(_) | Factor::GyroYaw(_) => {
                     f.scalar_row(values, values.len()).map_or(0.0, |r| 0.5 * r.e * r.e)
                 }
             })
@@ -412,7 +442,7 @@ impl PoseGraph {
     }
 
     fn ensure_structure(&mut self, values: &Values) -> Result<bool, GraphError> {
-        let (n, m) = (values.len(), values.heading_biases.len());
+        let (n, m) = (values.len(), values.biases.len());
         if let Some(s) = &self.structure
             && s.n_poses == n
             && s.n_biases == m
@@ -432,7 +462,7 @@ impl PoseGraph {
                         block_indices(a, c, &mut idx);
                     }
                 }
-                Factor::Heading(_) | Factor::BiasBetween(_) | Factor::BiasPrior(_) => {
+                Factor::Heading(_) | Factor::BiasBetween(_) | Factor::BiasPrior(_) | Factor::GyroYaw(_) => {
                     if let Some(r) = f.scalar_row(values, n) {
                         scalar_indices(&r, &mut idx);
                     }
@@ -508,7 +538,7 @@ impl PoseGraph {
                         diag[3 * b.key2 + i] += h22[(i, i)];
                     }
                 }
-                Factor::Heading(_) | Factor::BiasBetween(_) | Factor::BiasPrior(_) => {
+                Factor::Heading(_) | Factor::BiasBetween(_) | Factor::BiasPrior(_) | Factor::GyroYaw(_) => {
                     let Some(r) = f.scalar_row(values, n) else { continue };
                     for a in 0..r.len {
                         g[r.cols[a]] += r.j[a] * r.e;
@@ -551,12 +581,12 @@ impl PoseGraph {
                 .enumerate()
                 .map(|(k, p)| p.retract(&Tangent::new(delta[3 * k], delta[3 * k + 1], delta[3 * k + 2])))
                 .collect(),
-            heading_biases: values.heading_biases.iter().enumerate().map(|(j, b)| b + delta[3 * n + j]).collect(),
+            biases: values.biases.iter().enumerate().map(|(j, b)| b + delta[3 * n + j]).collect(),
         }
     }
 
     fn dimension(values: &Values) -> usize {
-        3 * values.len() + values.heading_biases.len()
+        3 * values.len() + values.biases.len()
     }
 
     /// Levenberg-Marquardt from `initial`.
@@ -687,22 +717,25 @@ mod tests {
     fn scalar_factor_rows_match_numerical_differentiation() {
         let mut v = Values::default();
         v.insert(0, Pose2::new(1.0, -2.0, 3.1));
+        v.insert(1, Pose2::new(2.5, -1.0, -3.0));
         v.insert_bias(0, 0.2);
         v.insert_bias(1, -0.1);
         let factors = [
             Factor::Heading(HeadingFactor { key: 0, bias: 1, measured: -3.0, sigma: 0.01 }),
             Factor::BiasBetween(BiasBetweenFactor { bias1: 0, bias2: 1, phi: 0.9, sigma: 0.02 }),
             Factor::BiasPrior(BiasPriorFactor { bias: 1, mean: 0.05, sigma: 0.03 }),
+            // Across the wrap: yaw 3.1 to -3.0 is a turn of +0.18 rad.
+            Factor::GyroYaw(GyroYawFactor { key1: 0, key2: 1, bias: 0, measured: 0.1, dt: 2.5, sigma: 0.002 }),
         ];
         let h = 1e-7;
         for f in factors {
-            let r = f.scalar_row(&v, 1).unwrap();
+            let r = f.scalar_row(&v, 2).unwrap();
             for a in 0..r.len {
-                let mut delta = vec![0.0; 5];
+                let mut delta = vec![0.0; 8];
                 delta[r.cols[a]] = h;
-                let plus = f.scalar_row(&PoseGraph::retract_all(&v, &delta), 1).unwrap().e;
+                let plus = f.scalar_row(&PoseGraph::retract_all(&v, &delta), 2).unwrap().e;
                 delta[r.cols[a]] = -h;
-                let minus = f.scalar_row(&PoseGraph::retract_all(&v, &delta), 1).unwrap().e;
+                let minus = f.scalar_row(&PoseGraph::retract_all(&v, &delta), 2).unwrap().e;
                 assert!(((plus - minus) / (2.0 * h) - r.j[a]).abs() < 1e-4 * r.j[a].abs(), "{f:?} column {a}");
             }
         }
@@ -738,6 +771,40 @@ mod tests {
         // The marginals still come out (poses first, biases after them in the system).
         let cov = g.marginal_covariances(&out, &[n - 1]).unwrap();
         assert!(cov[0][(2, 2)].sqrt() < 0.05);
+    }
+
+    #[test]
+    fn a_gyro_bias_is_learnt_from_the_headings_and_the_turns_stay_tight() {
+        // Straight north for 100 s in 2 s steps; the gyro reads 0.02 deg/s too much, the compass
+        // (1 deg white) has no bias. Without the bias the tight turns would follow the drift.
+        let bias = 0.02f64.to_radians();
+        let (n, dt) = (51, 2.0);
+        let mut g = PoseGraph::new();
+        let mut v = Values::default();
+        g.add_prior(0, Pose2::IDENTITY, NoiseModel::from_sigmas(0.1, 0.1, 0.02));
+        g.add(Factor::BiasPrior(BiasPriorFactor { bias: 0, mean: 0.0, sigma: 0.05f64.to_radians() }));
+        for k in 0..n {
+            v.insert(k, Pose2::new(k as f64, 0.0, bias * dt * k as f64));
+            v.insert_bias(k, 0.0);
+            let wobble = 0.01 * ((k * 7 % 11) as f64 - 5.0) / 5.0;
+            g.add_prior(k, Pose2::new(k as f64, 0.0, wobble), NoiseModel::from_sigmas(1e3, 1e3, 0.0175));
+            if k > 0 {
+                g.add_between(
+                    k - 1,
+                    k,
+                    Pose2::new(1.0, 0.0, 0.0),
+                    NoiseModel::from_sigmas(0.1, 0.1, 1.0),
+                    RobustKernel::None,
+                );
+                g.add(Factor::BiasBetween(BiasBetweenFactor { bias1: k - 1, bias2: k, phi: 1.0, sigma: 1e-6 }));
+                let measured = bias * dt;
+                g.add(Factor::GyroYaw(GyroYawFactor { key1: k - 1, key2: k, bias: k - 1, measured, dt, sigma: 0.002 }));
+            }
+        }
+        let (out, _) = g.optimize(&v, &LmParams::default()).unwrap();
+        assert!((out.bias(0) - bias).abs() < 0.2 * bias, "bias {} deg/s", out.bias(0).to_degrees());
+        let worst = (0..n).map(|k| out.at(k).yaw.abs()).fold(0.0, f64::max);
+        assert!(worst < 0.3f64.to_radians(), "heading off by {} deg", worst.to_degrees());
     }
 
     #[test]

@@ -32,6 +32,8 @@ pub struct SlamReport {
     pub global_factors: super::global::GlobalStats,
     /// The compass's heading bias as the graph estimates it, when the graph models one.
     pub heading_bias_deg: Option<HeadingBiasSummary>,
+    /// The gyro's bias about the vertical at the last keyframe as the graph estimates it, deg/s.
+    pub gyro_bias_deg_s: Option<f64>,
     pub wall_time_s: f64,
 }
 
@@ -78,7 +80,8 @@ pub fn report(run: &OfflineRun, recording: &Path, wall_time_s: f64) -> SlamRepor
             .flatten(),
         overhead: run.overhead.clone(),
         global_factors: run.slam.global.stats.clone(),
-        heading_bias_deg: HeadingBiasSummary::of(&run.slam.values.heading_biases),
+        heading_bias_deg: HeadingBiasSummary::of(&run.slam.heading_biases()),
+        gyro_bias_deg_s: run.slam.gyro_bias().map(f64::to_degrees),
         wall_time_s,
     }
 }
