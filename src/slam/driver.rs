@@ -154,14 +154,15 @@ pub struct SlamConfig {
 pub struct NoiseConfig {
     pub prior_sigmas: [f64; 3],
     /// Dead-reckoning factor between consecutive keyframes (sigmas: m, m, rad). What dead
-    /// reckoning really errs by over a 2 m step: about 0.1 m from the DVL's noise, and a turn
-    /// good to about 0.1 deg, since it turns with the integrated gyro (0.0014 rad RMS on the
-    /// fly-throughs, `benches/odometry_error.py`). With a gyro bias in the graph (below) the
-    /// turn goes through it, a `GyroYawFactor` of this yaw sigma; without one it must be looser
-    /// (0.01 rad), or the gyro's drift is held against the compass (ArduSub SITL flew 0.9-1.0 m
-    /// off its route at 0.002 rad without the bias, 0.3-0.45 m at 0.01). Twice as loose in
-    /// position, the overhead-image factors could not carry a correction back along the track
-    /// (`benches/fly_through_table.py` with `[noise]` overrides).
+    /// reckoning really errs by over a 2 m step: about 0.1 m from the DVL's noise. Its turn
+    /// errs by about 0.1 deg with the integrated gyro (0.0014 rad RMS on the fly-throughs,
+    /// `benches/odometry_error.py`); with a gyro bias in the graph (below) the turn goes through
+    /// it, a `GyroYawFactor` of this yaw sigma, and 0.002 rad is then right. Without one the
+    /// default stays at 0.01 rad: on the simulator's masks as painted, 0.002 rad put the
+    /// fly-throughs' map-frame error up (0.459 and 0.504 m against 0.434 m in val-marina,
+    /// docs/results.md). Twice as loose in position, the overhead-image factors could not carry
+    /// a correction back along the track (`benches/fly_through_table.py` with `[noise]`
+    /// overrides).
     pub odometry_sigmas: [f64; 3],
     /// The AHRS heading at each keyframe as a factor, degrees (0: none). With a heading bias
     /// (below) this is only its fast, white part; without one it must be wider than the
@@ -177,8 +178,10 @@ pub struct NoiseConfig {
     /// the turns between keyframes go through: stationary sigma, deg/s (0: none, the turn is the
     /// odometry's yaw), and correlation time, seconds. A gyro calibrated at boot keeps a bias of
     /// about a hundredth of a degree per second that wanders over minutes (SITL's raw gyro
-    /// turned 0.8 deg from the truth in 92 s). At 0.05 deg/s the bias took up the simulator's
-    /// compass error (1 deg, 120 s) as drift and the heading followed the compass again.
+    /// turned 0.8 deg from the truth in 92 s): 0.01 deg/s with 600 s, and odometry yaw 0.002
+    /// rad, is what to set (docs/results.md: with relief removed from the mask it brings the
+    /// relative yaw below the baseline's); off by default with the default yaw. At 0.05 deg/s
+    /// the bias took up the simulator's compass error (1 deg, 120 s) as drift.
     pub gyro_bias_sigma_deg_s: f64,
     pub gyro_bias_correlation_s: f64,
     /// Velocity uncertainty while dead reckoning holds the velocity across a DVL dropout, m/s:
@@ -197,11 +200,11 @@ impl Default for NoiseConfig {
     fn default() -> Self {
         Self {
             prior_sigmas: [0.1, 0.1, 0.01],
-            odometry_sigmas: [0.1, 0.1, 0.002],
+            odometry_sigmas: [0.1, 0.1, 0.01],
             heading_sigma_deg: 0.5,
             heading_bias_sigma_deg: 1.5,
             heading_bias_correlation_s: 200.0,
-            gyro_bias_sigma_deg_s: 0.01,
+            gyro_bias_sigma_deg_s: 0.0,
             gyro_bias_correlation_s: 600.0,
             dropout_velocity_sigma_mps: 0.1,
         }
