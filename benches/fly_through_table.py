@@ -109,6 +109,44 @@ def factor_errors(d, method_dir):
     return errors
 
 
+def precise_direct_offsets(d, method_dir):
+    """Accepted factors found by the direct registration with a stated position sigma of at most
+    0.3 m: (north, east) offset from the truth, metres, and the true yaw."""
+    out = []
+    for (_, n, e, *_), g, in_graph, by, (_, sigma_m, _) in registrations(d, method_dir):
+        if in_graph and by == "direct" and sigma_m <= 0.3:
+            out.append((n - g[1], e - g[2], g[3]))
+    return out
+
+
+def constant_offset(offsets):
+    """Least-squares fit of offset = b_map + R(yaw) b_body: (north, east, forward, starboard) and
+    their standard errors, metres. A map that is off by a constant shows in b_map (a relief
+    strip, a georeference shift); a sonar mounting or timing error in b_body."""
+    rows, rhs = [], []
+    for dn, de, yaw in offsets:
+        c, s = math.cos(yaw), math.sin(yaw)
+        rows += [[1.0, 0.0, c, -s], [0.0, 1.0, s, c]]
+        rhs += [dn, de]
+    if len(rows) < 8:
+        return None
+    ata = [[sum(r[i] * r[j] for r in rows) for j in range(4)] for i in range(4)]
+    inv = [row[:] + [float(i == j) for j in range(4)] for i, row in enumerate(ata)]
+    for i in range(4):
+        piv = max(range(i, 4), key=lambda k: abs(inv[k][i]))
+        inv[i], inv[piv] = inv[piv], inv[i]
+        inv[i] = [v / inv[i][i] for v in inv[i]]
+        for k in range(4):
+            if k != i:
+                inv[k] = [a - inv[k][i] * b for a, b in zip(inv[k], inv[i])]
+    inv = [row[4:] for row in inv]
+    atb = [sum(r[i] * y for r, y in zip(rows, rhs)) for i in range(4)]
+    x = [sum(inv[i][j] * atb[j] for j in range(4)) for i in range(4)]
+    resid = [y - sum(r[i] * x[i] for i in range(4)) for r, y in zip(rows, rhs)]
+    var = sum(v * v for v in resid) / (len(rows) - 4)
+    return x, [math.sqrt(var * inv[i][i]) for i in range(4)]
+
+
 def carving_error_removed(d, method_dir):
     """Every registration (accepted into the graph or not): (carving error, registration error)
     against the truth, metres, and the share of the carving error left along its own direction
@@ -139,6 +177,7 @@ def one(work, world, trajectory, seed, config, methods, outlines=False, reuse=Fa
         out[method]["factor_errors"] = errors
         out[method]["wrong_accepted"] = sum(wrong(p, y) for p, y, _, _ in errors)
         out[method]["registrations"] = carving_error_removed(d, o)
+        out[method]["precise_direct"] = precise_direct_offsets(d, o)
     out["floor"] = fix_floor(d, methods[0])
     return trajectory, seed, out
 
@@ -224,6 +263,15 @@ def main():
             f"  {m}: {len(regs)} registrations; carving error median {q([r[0] for r in regs], 0.5):.2f} m, "
             f"after registration {q([r[1] for r in regs], 0.5):.2f} m; share left {q(left, 0.5) if left else float('nan'):.2f}"
         )
+    print()
+    print("the direct registration's accepted factors with stated sigma <= 0.3 m (all runs): their offset")
+    print("from the truth fitted as a constant in the map frame plus one in the vehicle frame, m (standard error)")
+    for m in methods:
+        offsets = [o for _, _, out in rows for o in out[m].get("precise_direct", [])]
+        fit = constant_offset(offsets)
+        if fit:
+            (n, e, f, r), se = fit
+            print(f"  {m}: {len(offsets)} factors; map north {n:+.3f} east {e:+.3f} ({se[0]:.3f}); vehicle forward {f:+.3f} starboard {r:+.3f} ({se[2]:.3f})")
 
 
 if __name__ == "__main__":

@@ -776,7 +776,7 @@ mod tests {
     #[test]
     fn a_gyro_bias_is_learnt_from_the_headings_and_the_turns_stay_tight() {
         // Straight north for 100 s in 2 s steps; the gyro reads 0.02 deg/s too much, the compass
-        // (1 deg white) has no bias. Without the bias the tight turns would follow the drift.
+        // (1 deg white) has no bias.
         let bias = 0.02f64.to_radians();
         let (n, dt) = (51, 2.0);
         let mut g = PoseGraph::new();
