@@ -484,23 +484,26 @@ fn map_check(file: &Path, preview: Option<PathBuf>) -> Result<()> {
         if g.latitude_deg >= 0.0 { 'N' } else { 'S' }
     );
     println!(
-        "  classes: water {:.1} %, structure {:.1} %, vessel {:.1} % (vessels are not used: they move)",
+        "  classes: water {:.1} %, structure {:.1} %, vessel {:.1} % (vessels move: they only check the direct registration)",
         share(0),
         share(1),
         share(2)
     );
     println!("  {stored} of {tiles} tiles of {} px hold structure", oislam::overhead::map::TILE);
     if let Some(r) = &c.relief {
-        let as_painted = MapConfig { relief: None, ..c.clone() }.load_mask()?.map_or(0, |m| m.class_counts[1]);
-        let removed = as_painted.saturating_sub(m.class_counts[1]);
+        let as_painted = MapConfig { relief: None, ..c.clone() }.load_mask()?.map_or([0; 3], |m| m.class_counts);
+        let removed = |class: usize| {
+            100.0 * as_painted[class].saturating_sub(m.class_counts[class]) as f64 / as_painted[class].max(1) as f64
+        };
         println!(
             "  relief displacement removed (camera {:.0} m above north {:.1} m, east {:.1} m; tops {:.2} m up): \
-             {:.1} % of the painted structure",
+             {:.1} % of the painted structure, {:.1} % of the vessels",
             r.camera_altitude_m,
             r.nadir_north_m,
             r.nadir_east_m,
             r.height_m,
-            100.0 * removed as f64 / as_painted.max(1) as f64
+            removed(1),
+            removed(2)
         );
     }
     println!(

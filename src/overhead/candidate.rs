@@ -56,6 +56,8 @@ pub struct CandidateImage {
     /// corners beside the fan too: a registration searching around the carving pose needs the
     /// structure just outside the fan (`inside` masks the fan itself).
     pub structure: Vec<u8>,
+    /// 1 where the image shows a vessel (it may have left, or another come, since).
+    pub vessels: Vec<u8>,
     /// 1 where a CFAR point falls.
     pub cfar: Vec<u8>,
     /// 1 for cells inside the fan.
@@ -71,7 +73,7 @@ pub struct CandidateImage {
 pub fn carve(map: &OverheadMap, sonar_pose: Pose2, fan: Fan, points: &[Point2]) -> CandidateImage {
     let grid = SonarGrid::new(fan);
     let n = CANDIDATE_COLUMNS * CANDIDATE_ROWS;
-    let (mut structure, mut inside, mut cfar) = (vec![0u8; n], vec![0u8; n], vec![0u8; n]);
+    let (mut structure, mut vessels, mut inside, mut cfar) = (vec![0u8; n], vec![0u8; n], vec![0u8; n], vec![0u8; n]);
     let mut on_map = 0;
     for row in 0..CANDIDATE_ROWS {
         for col in 0..CANDIDATE_COLUMNS {
@@ -79,6 +81,7 @@ pub fn carve(map: &OverheadMap, sonar_pose: Pose2, fan: Fan, points: &[Point2]) 
             let i = row * CANDIDATE_COLUMNS + col;
             let q = sonar_pose.transform_point(p);
             structure[i] = map.structure_at(q) as u8;
+            vessels[i] = map.vessel_at(q) as u8;
             if fan.contains(p.x, p.y) {
                 inside[i] = 1;
                 on_map += map.contains(q) as usize;
@@ -90,7 +93,7 @@ pub fn carve(map: &OverheadMap, sonar_pose: Pose2, fan: Fan, points: &[Point2]) 
             cfar[row * CANDIDATE_COLUMNS + col] = 1;
         }
     }
-    CandidateImage { grid, sonar_pose, structure, cfar, inside, points: points.to_vec(), on_map }
+    CandidateImage { grid, sonar_pose, structure, vessels, cfar, inside, points: points.to_vec(), on_map }
 }
 
 /// Centres of the cells of `structure` (row-major on `grid`, 1 = structure) on its outline:
@@ -125,6 +128,11 @@ impl CandidateImage {
     /// Centres of the structure cells on the structure's outline, over the whole grid.
     pub fn outline_points(&self) -> Vec<Point2> {
         outline_points(&self.grid, &self.structure, None)
+    }
+
+    /// Centres of the vessel cells on the vessels' outline, over the whole grid.
+    pub fn vessel_outline_points(&self) -> Vec<Point2> {
+        outline_points(&self.grid, &self.vessels, None)
     }
 
     /// Share of the fan's cells that are structure.

@@ -362,6 +362,9 @@ pub struct OverheadMap {
     pub height: usize,
     tiles_x: usize,
     tiles: Vec<Option<Box<[bool]>>>,
+    /// The vessels the image shows, tiled the same way. They come and go, so they are no
+    /// structure, but a sonar return from where one lay may be its hull (`vessel_at`).
+    vessel_tiles: Vec<Option<Box<[bool]>>>,
     /// Pixels per class (water, structure, vessel) as painted.
     pub class_counts: [u64; 3],
 }
@@ -382,6 +385,7 @@ impl MaskBuilder {
             height,
             tiles_x,
             tiles: vec![None; tiles_x * tiles_y],
+            vessel_tiles: vec![None; tiles_x * tiles_y],
             class_counts: [0; 3],
         };
         Self { map, row: 0 }
@@ -400,11 +404,14 @@ impl MaskBuilder {
                 MaskClass::Vessel => 2,
             };
             self.map.class_counts[i] += 1;
-            if class == MaskClass::Structure {
-                let t = (r / TILE) * self.map.tiles_x + c / TILE;
-                let tile = self.map.tiles[t].get_or_insert_with(|| vec![false; TILE * TILE].into_boxed_slice());
-                tile[(r % TILE) * TILE + c % TILE] = true;
-            }
+            let layer = match class {
+                MaskClass::Water => continue,
+                MaskClass::Structure => &mut self.map.tiles,
+                MaskClass::Vessel => &mut self.map.vessel_tiles,
+            };
+            let tile = layer[(r / TILE) * self.map.tiles_x + c / TILE]
+                .get_or_insert_with(|| vec![false; TILE * TILE].into_boxed_slice());
+            tile[(r % TILE) * TILE + c % TILE] = true;
         }
         self.row += 1;
     }
@@ -479,33 +486,54 @@ impl OverheadMap {
         if !(c.is_finite() && r.is_finite()) {
             return false;
         }
-        self.structure_pixel(c.round() as i64, r.round() as i64)
+        self.is_class(MaskClass::Structure, c.round() as i64, r.round() as i64)
     }
 
-    /// Whether pixel (`col`, `row`) is static structure (off the image: no).
-    pub fn structure_pixel(&self, col: i64, row: i64) -> bool {
+    /// Whether the image shows a vessel under NED point `p`.
+    pub fn vessel_at(&self, p: Point2) -> bool {
+        let (c, r) = self.transform.ned_to_pixel(p);
+        c.is_finite() && r.is_finite() && self.is_class(MaskClass::Vessel, c.round() as i64, r.round() as i64)
+    }
+
+    fn layer(&self, class: MaskClass) -> Option<&[Option<Box<[bool]>>]> {
+        match class {
+            MaskClass::Water => None,
+            MaskClass::Structure => Some(&self.tiles),
+            MaskClass::Vessel => Some(&self.vessel_tiles),
+        }
+    }
+
+    /// Whether pixel (`col`, `row`) is of `class` (structure or vessel; off the image: no).
+    pub fn is_class(&self, class: MaskClass, col: i64, row: i64) -> bool {
+        let Some(layer) = self.layer(class) else { return false };
         if !(col >= 0 && row >= 0 && (col as usize) < self.width && (row as usize) < self.height) {
             return false;
         }
         let (c, r) = (col as usize, row as usize);
-        self.tiles[(r / TILE) * self.tiles_x + c / TILE].as_ref().is_some_and(|t| t[(r % TILE) * TILE + c % TILE])
+        layer[(r / TILE) * self.tiles_x + c / TILE].as_ref().is_some_and(|t| t[(r % TILE) * TILE + c % TILE])
     }
 
-    /// Every structure pixel as (column, row), tile by tile.
-    pub fn structure_pixels(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
-        self.tiles.iter().enumerate().filter_map(|(i, t)| t.as_ref().map(|t| (i, t))).flat_map(move |(i, t)| {
+    /// Every pixel of `class` (structure or vessel) as (column, row), tile by tile.
+    pub fn pixels_of(&self, class: MaskClass) -> impl Iterator<Item = (usize, usize)> + '_ {
+        let layer = self.layer(class).unwrap_or_default();
+        layer.iter().enumerate().filter_map(|(i, t)| t.as_ref().map(|t| (i, t))).flat_map(move |(i, t)| {
             let (c0, r0) = ((i % self.tiles_x) * TILE, (i / self.tiles_x) * TILE);
             t.iter().enumerate().filter(|(_, s)| **s).map(move |(j, _)| (c0 + j % TILE, r0 + j / TILE))
         })
     }
 
-    /// Paints pixel (`col`, `row`) water.
-    pub(crate) fn clear_structure(&mut self, col: usize, row: usize) {
-        let Some(Some(tile)) = self.tiles.get_mut((row / TILE) * self.tiles_x + col / TILE) else { return };
+    /// Paints pixel (`col`, `row`) of `class` water.
+    pub(crate) fn clear(&mut self, class: MaskClass, col: usize, row: usize) {
+        let (layer, count) = match class {
+            MaskClass::Water => return,
+            MaskClass::Structure => (&mut self.tiles, 1),
+            MaskClass::Vessel => (&mut self.vessel_tiles, 2),
+        };
+        let Some(Some(tile)) = layer.get_mut((row / TILE) * self.tiles_x + col / TILE) else { return };
         let cell = &mut tile[(row % TILE) * TILE + col % TILE];
         if *cell {
             *cell = false;
-            self.class_counts[1] -= 1;
+            self.class_counts[count] -= 1;
             self.class_counts[0] += 1;
         }
     }

@@ -6,6 +6,7 @@
 //! from the mask, given the camera's height and the tops' height, is what an orthophoto's "true
 //! ortho" step does with a surface model; a segmented single frame has only these two numbers.
 
+use super::MaskClass;
 use super::map::OverheadMap;
 use crate::geometry::Point2;
 use serde::{Deserialize, Serialize};
@@ -48,39 +49,42 @@ impl ReliefDisplacement {
         p
     }
 
-    /// The mask with the displaced strip removed: a structure pixel stays where the top seen
-    /// from the camera over it is structure too (it is then under the top), or where it lies in
-    /// the nadir-facing half of its run of structure along the ray from the nadir (so that
-    /// something lower than `height_m`, a piling, is thinned rather than lost).
+    /// The mask with the displaced strip removed, from the structure and from the vessels: a
+    /// pixel stays where the top seen from the camera over it is of its class too (it is then
+    /// under the top), or where it lies in the nadir-facing half of its run of that class along
+    /// the ray from the nadir (so that something lower than `height_m`, a piling, is thinned
+    /// rather than lost).
     pub fn remove_from(&self, map: &OverheadMap) -> OverheadMap {
         let t = map.transform;
         let (nc, nr) = t.ned_to_pixel(Point2::new(self.nadir_north_m, self.nadir_east_m));
         let nadir = Point2::new(nc, nr);
         let k = self.camera_altitude_m / (self.camera_altitude_m - self.height_m);
-        let at = |p: Point2| map.structure_pixel(p.x.round() as i64, p.y.round() as i64);
-        let displaced = map.structure_pixels().filter(|&(c, r)| {
-            let p = Point2::new(c as f64, r as f64);
-            let v = p - nadir;
-            let d = v.norm();
-            if d < 1.0 || at(nadir + v.scale(k)) {
-                return false;
-            }
-            let u = v.scale(1.0 / d);
-            // Distance to the run's far end, then whether the near end is at least as far.
-            let mut out = STEP_PX;
-            while at(p + u.scale(out)) {
-                out += STEP_PX;
-            }
-            let mut inward = STEP_PX;
-            while inward < out && inward < d && at(p - u.scale(inward)) {
-                inward += STEP_PX;
-            }
-            inward >= out
-        });
-        let displaced: Vec<(usize, usize)> = displaced.collect();
         let mut corrected = map.clone();
-        for (c, r) in displaced {
-            corrected.clear_structure(c, r);
+        for class in [MaskClass::Structure, MaskClass::Vessel] {
+            let at = |p: Point2| map.is_class(class, p.x.round() as i64, p.y.round() as i64);
+            let displaced = map.pixels_of(class).filter(|&(c, r)| {
+                let p = Point2::new(c as f64, r as f64);
+                let v = p - nadir;
+                let d = v.norm();
+                if d < 1.0 || at(nadir + v.scale(k)) {
+                    return false;
+                }
+                let u = v.scale(1.0 / d);
+                // Distance to the run's far end, then whether the near end is at least as far.
+                let mut out = STEP_PX;
+                while at(p + u.scale(out)) {
+                    out += STEP_PX;
+                }
+                let mut inward = STEP_PX;
+                while inward < out && inward < d && at(p - u.scale(inward)) {
+                    inward += STEP_PX;
+                }
+                inward >= out
+            });
+            let displaced: Vec<(usize, usize)> = displaced.collect();
+            for (c, r) in displaced {
+                corrected.clear(class, c, r);
+            }
         }
         corrected
     }
@@ -98,10 +102,14 @@ mod tests {
     /// A mask of `w` x `h` pixels at 0.1 m, north-up, its top-left pixel centred at (0, 0) NED
     /// shifted by half a pixel; `structure(north, east)` paints it.
     fn mask(w: u32, h: u32, structure: impl Fn(f64, f64) -> bool) -> OverheadMap {
+        painted(w, h, MaskClass::Structure, structure)
+    }
+
+    fn painted(w: u32, h: u32, class: MaskClass, on: impl Fn(f64, f64) -> bool) -> OverheadMap {
         let grid = ImageGrid { north_max: 0.0, east_min: 0.0, resolution: 0.1, width: w, height: h };
         let img = image::RgbImage::from_fn(w, h, |x, y| {
             let p = grid.pixel_center(x as f64, y as f64);
-            image::Rgb(if structure(p.x, p.y) { [255, 255, 255] } else { [0, 0, 255] })
+            image::Rgb(if on(p.x, p.y) { class.rgb() } else { MaskClass::Water.rgb() })
         });
         OverheadMap::from_mask_image(&img, &grid, georef())
     }
@@ -132,14 +140,30 @@ mod tests {
     }
 
     #[test]
+    fn a_moored_boat_loses_its_displaced_strip_too_and_stays_no_structure() {
+        // The deck of the test above, painted as a vessel: the image saw its cabin displaced.
+        let k = 60.0 / 58.5;
+        let far = 10.0 + (34.0 - 10.0) * k;
+        let m = painted(500, 200, MaskClass::Vessel, |n, e| (-12.0..-8.0).contains(&n) && (30.0..far).contains(&e));
+        let relief =
+            ReliefDisplacement { camera_altitude_m: 60.0, nadir_north_m: -10.0, nadir_east_m: 10.0, height_m: 1.5 };
+        let c = relief.remove_from(&m);
+        let on = |m: &OverheadMap, e: f64| m.vessel_at(Point2::new(-10.0, e));
+        assert!(on(&m, 34.5) && !on(&c, 34.5), "the displaced strip goes");
+        assert!(on(&c, 30.2) && on(&c, 33.7), "the waterline's hull stays");
+        assert!(!c.structure_at(Point2::new(-10.0, 32.0)), "a vessel is no structure");
+        assert_eq!(c.pixels_of(MaskClass::Structure).count(), 0);
+    }
+
+    #[test]
     fn something_lower_than_the_tops_is_thinned_not_lost() {
         // A 0.4 m piling 40 m from the nadir, painted with no sweep at all.
         let m = mask(600, 100, |n, e| (-5.2..-4.8).contains(&n) && (45.0..45.4).contains(&e));
         let relief =
             ReliefDisplacement { camera_altitude_m: 60.0, nadir_north_m: -5.0, nadir_east_m: 5.0, height_m: 1.5 };
         let c = relief.remove_from(&m);
-        let before = m.structure_pixels().count();
-        let after = c.structure_pixels().count();
+        let before = m.pixels_of(MaskClass::Structure).count();
+        let after = c.pixels_of(MaskClass::Structure).count();
         assert!(after > 0 && after < before && after * 3 >= before, "{before} -> {after} pixels");
     }
 
