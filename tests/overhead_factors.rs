@@ -48,14 +48,14 @@ fn mission() -> &'static Mission {
 
 /// A run with the direct registration.
 fn run(m: &Mission, mask: Option<Arc<OverheadMap>>) -> OfflineRun {
-    run_with(m, mask, Arc::new(DirectRegistration::new(AlignmentConfig::default())))
+    run_with(m, mask, Arc::new(DirectRegistration::new(AlignmentConfig::default(), true)))
 }
 
 /// The registrations a map's tests run with: the direct one (the factor without a network) and
 /// the default hybrid, where ONNX Runtime is installed (else it says SKIPPED).
 fn registrations() -> Vec<(&'static str, Arc<dyn OverheadRegistration>)> {
     let mut all: Vec<(&'static str, Arc<dyn OverheadRegistration>)> =
-        vec![("direct", Arc::new(DirectRegistration::new(AlignmentConfig::default())))];
+        vec![("direct", Arc::new(DirectRegistration::new(AlignmentConfig::default(), true)))];
     match OverheadConfig::default().registration() {
         Ok(r) => all.push(("hybrid", r)),
         Err(e) => eprintln!("SKIPPED the hybrid registration: {e}"),

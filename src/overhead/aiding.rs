@@ -30,13 +30,27 @@ pub enum RegistrationKind {
     Direct,
 }
 
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OverheadConfig {
     pub registration: RegistrationKind,
     /// The alignment to the candidate's outlines both registrations end in.
     pub alignment: AlignmentConfig,
     pub network: NetworkConfig,
+    /// The direct registration's check against the vessels the image shows
+    /// (`DirectRegistration`).
+    pub vessel_check: bool,
+}
+
+impl Default for OverheadConfig {
+    fn default() -> Self {
+        Self {
+            registration: RegistrationKind::default(),
+            alignment: AlignmentConfig::default(),
+            network: NetworkConfig::default(),
+            vessel_check: true,
+        }
+    }
 }
 
 /// Whether ONNX Runtime ships a Linux library for this build's target (the `onnxruntime`
@@ -63,9 +77,9 @@ impl OverheadConfig {
     pub fn registration(&self) -> Result<Arc<dyn OverheadRegistration>, NetworkError> {
         Ok(match self.effective().0 {
             RegistrationKind::Network => Arc::new(NetworkRegistration::load(&self.network, self.alignment)?),
-            RegistrationKind::Direct => Arc::new(DirectRegistration::new(self.alignment)),
+            RegistrationKind::Direct => Arc::new(DirectRegistration::new(self.alignment, self.vessel_check)),
             RegistrationKind::Hybrid => Arc::new(Fallback {
-                first: Box::new(DirectRegistration::new(self.alignment)),
+                first: Box::new(DirectRegistration::new(self.alignment, self.vessel_check)),
                 then: Box::new(NetworkRegistration::load(&self.network, self.alignment)?),
             }),
         })

@@ -7,7 +7,7 @@
 
 use super::candidate::{CANDIDATE_COLUMNS, CANDIDATE_ROWS, CandidateImage, outline_points};
 use super::registration::{
-    AlignmentConfig, OutlineAlignment, OverheadRegistration, Registration, Rejection, StageSeconds,
+    AlignmentConfig, OutlineAlignment, Outlines, OverheadRegistration, Registration, Rejection, StageSeconds,
 };
 use crate::geometry::{Mat3, Tangent};
 use crate::slam::projection::voxel_downsample;
@@ -267,13 +267,16 @@ impl OverheadRegistration for NetworkRegistration {
             self.alignment.config().voxel_size_m,
         );
         seconds.push(("synthetic outline", now() - t1));
-        let r = self.alignment.align(self.name(), &source, candidate, now, &mut seconds).and_then(|mut r| {
-            let f = self.sigma_floor;
-            let floor = Mat3::from_diagonal(&Tangent::new(f[0] * f[0], f[1] * f[1], f[2] * f[2]));
-            let covariance = (r.information + Mat3::identity() * 1e-9).try_inverse().ok_or("degenerate information")?;
-            r.information = (covariance + floor).try_inverse().ok_or("degenerate information")?;
-            Ok(r)
-        });
+        let r = self.alignment.align(self.name(), &source, candidate, Outlines::Structure, now, &mut seconds).and_then(
+            |mut r| {
+                let f = self.sigma_floor;
+                let floor = Mat3::from_diagonal(&Tangent::new(f[0] * f[0], f[1] * f[1], f[2] * f[2]));
+                let covariance =
+                    (r.information + Mat3::identity() * 1e-9).try_inverse().ok_or("degenerate information")?;
+                r.information = (covariance + floor).try_inverse().ok_or("degenerate information")?;
+                Ok(r)
+            },
+        );
         (r, seconds)
     }
 }

@@ -107,19 +107,24 @@ impl OutlineAlignment {
         &self.config
     }
 
-    /// Registers `source` (sonar frame) to `candidate` for the registration `by`, adding its
-    /// stages to `seconds`.
+    /// Registers `source` (sonar frame) to `candidate`'s `outlines_of` for the registration `by`,
+    /// adding its stages to `seconds`.
     pub fn align(
         &self,
         by: &'static str,
         source: &[Point2],
         candidate: &CandidateImage,
+        outlines_of: Outlines,
         now: &dyn Fn() -> f64,
         seconds: &mut StageSeconds,
     ) -> Result<Registration, Rejection> {
         let c = &self.config;
         let t0 = now();
-        let target: Vec<Point2> = voxel_downsample(&candidate.outline_points(), c.voxel_size_m);
+        let mut outlines = candidate.outline_points();
+        if outlines_of == Outlines::StructureAndVessels {
+            outlines.extend(candidate.vessel_outline_points());
+        }
+        let target: Vec<Point2> = voxel_downsample(&outlines, c.voxel_size_m);
         let t1 = now();
         seconds.push(("outline", t1 - t0));
         if source.len() < c.min_source_points {
@@ -164,16 +169,43 @@ impl OutlineAlignment {
     }
 }
 
-/// Sonar CFAR points straight to the mask's structure outlines.
+/// What a registration aligns to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outlines {
+    /// The static structure: what the factor measures against.
+    Structure,
+    /// The structure and the vessels the image shows: what the sonar heard, where the
+    /// vessels have not moved since.
+    StructureAndVessels,
+}
+
+/// Sonar CFAR points straight to the mask's structure outlines. The sonar hears hulls, and a
+/// row of moored hulls shifted by one slip fits the finger docks beside them as well as the
+/// truth fits the pier's pilings: with `vessel_check`, where the image shows vessels in the
+/// footprint, the points are aligned to the structure and vessels together as well, and an
+/// alignment there that disagrees with the structure's (beyond both their covariances) gives
+/// no factor. Vessels move, so they only ever veto.
 pub struct DirectRegistration {
     alignment: OutlineAlignment,
+    vessel_check: bool,
 }
 
 impl DirectRegistration {
-    pub fn new(config: AlignmentConfig) -> Self {
-        Self { alignment: OutlineAlignment::new(config) }
+    pub fn new(config: AlignmentConfig, vessel_check: bool) -> Self {
+        Self { alignment: OutlineAlignment::new(config), vessel_check }
     }
 }
+
+/// Whether two registrations of the same keyframe found the same solution: hulls pull an
+/// alignment by a few decimetres (their outlines are rougher than a pier's), a slip over is
+/// metres, so the bound is what makes a factor wrong (1 m, 2 deg), not their covariances.
+fn same_solution(a: &Registration, b: &Registration) -> bool {
+    let e = a.correction.local(&b.correction);
+    e.fixed_rows::<2>(0).norm() <= SAME_SOLUTION_M && e[2].abs() <= SAME_SOLUTION_DEG.to_radians()
+}
+
+const SAME_SOLUTION_M: f64 = 1.0;
+const SAME_SOLUTION_DEG: f64 = 2.0;
 
 impl OverheadRegistration for DirectRegistration {
     fn name(&self) -> &'static str {
@@ -189,7 +221,24 @@ impl OverheadRegistration for DirectRegistration {
         if candidate.points.len() < self.alignment.config.min_source_points {
             return (Err("too few sonar points"), seconds);
         }
-        let r = self.alignment.align(self.name(), &candidate.points, candidate, now, &mut seconds);
+        let r = self.alignment.align(self.name(), &candidate.points, candidate, Outlines::Structure, now, &mut seconds);
+        let r = match r {
+            Ok(r) if self.vessel_check && candidate.vessels.contains(&1) => {
+                let with = self.alignment.align(
+                    self.name(),
+                    &candidate.points,
+                    candidate,
+                    Outlines::StructureAndVessels,
+                    now,
+                    &mut seconds,
+                );
+                match with {
+                    Ok(w) if !same_solution(&r, &w) => Err("vessels disagree"),
+                    _ => Ok(r),
+                }
+            }
+            r => r,
+        };
         (r, seconds)
     }
 }
@@ -261,8 +310,8 @@ mod tests {
     use crate::overhead::map::{MaskBuilder, PixelTransform};
     use crate::overhead::{Georeference, MaskClass};
 
-    /// A 60 m map at 0.1 m/px holding 0.6 m square pilings at `centres` (north, east).
-    fn pilings(centres: &[Point2]) -> crate::overhead::OverheadMap {
+    /// A 60 m map at 0.1 m/px, north-up about the origin, painted by `class(north, east)`.
+    fn painted(class: impl Fn(f64, f64) -> MaskClass) -> crate::overhead::OverheadMap {
         let georef = Georeference { latitude_deg: 40.0, longitude_deg: -74.0, x_axis_heading_deg: 0.0 };
         let t = PixelTransform {
             origin: Point2::new(30.0, -30.0),
@@ -272,13 +321,17 @@ mod tests {
         let mut b = MaskBuilder::new(georef, t, 600, 600);
         for r in 0..600 {
             let north = 30.0 - r as f64 * 0.1;
-            b.push_row((0..600).map(|c| {
-                let east = -30.0 + c as f64 * 0.1;
-                let on = centres.iter().any(|p| (p.x - north).abs() <= 0.3 && (p.y - east).abs() <= 0.3);
-                if on { MaskClass::Structure } else { MaskClass::Water }
-            }));
+            b.push_row((0..600).map(|c| class(north, -30.0 + c as f64 * 0.1)));
         }
         b.finish()
+    }
+
+    /// 0.6 m square pilings at `centres` (north, east).
+    fn pilings(centres: &[Point2]) -> crate::overhead::OverheadMap {
+        painted(|north, east| {
+            let on = centres.iter().any(|p| (p.x - north).abs() <= 0.3 && (p.y - east).abs() <= 0.3);
+            if on { MaskClass::Structure } else { MaskClass::Water }
+        })
     }
 
     /// What the sonar at the origin facing north hears: the near faces of the pilings in range.
@@ -296,7 +349,7 @@ mod tests {
     }
 
     fn register(centres: &[Point2]) -> Result<Registration, Rejection> {
-        DirectRegistration::new(AlignmentConfig::default()).register(&candidate(centres), &|| 0.0).0
+        DirectRegistration::new(AlignmentConfig::default(), true).register(&candidate(centres), &|| 0.0).0
     }
 
     /// Pilings every 1.8 m: a shift by one spacing fits as well as the truth.
@@ -324,13 +377,57 @@ mod tests {
         assert_eq!(r.by, "direct");
     }
 
+    /// A pier along north (its deck east -14..-9 m, its pilings heard at irregular places along
+    /// the edge: they fit any shift along it), a floating platform across at north 4.5..5.5 m,
+    /// and a boat moored beyond it between two mooring pilings, whose hull's near face at 7 m (and the
+    /// start of its sides) the sonar hears. Moved 1.5 m south the hull's face fits the platform's far face.
+    fn moored_boat(boat_in_image: bool) -> CandidateImage {
+        let within = |v: f64, lo: f64, hi: f64| (lo..=hi).contains(&v);
+        let mooring = [Point2::new(7.5, 0.2), Point2::new(7.5, -8.2)];
+        let map = painted(|n, e| {
+            let deck = within(e, -14.0, -9.0) && within(n, -5.0, 25.0);
+            let platform = within(n, 4.5, 5.5) && within(e, -7.0, -1.0);
+            let piling = mooring.iter().any(|p| (p.x - n).abs() <= 0.3 && (p.y - e).abs() <= 0.3);
+            if deck || platform || piling {
+                MaskClass::Structure
+            } else if boat_in_image && within(n, 7.0, 9.0) && within(e, -7.0, -1.0) {
+                MaskClass::Vessel
+            } else {
+                MaskClass::Water
+            }
+        });
+        let mut points: Vec<Point2> =
+            [3.1, 5.3, 6.2, 9.9, 11.4, 13.0, 16.7, 17.5].iter().map(|&n| Point2::new(n, -8.95)).collect();
+        points.extend((0..41).map(|k| Point2::new(7.05, -7.0 + 0.15 * k as f64)));
+        points.extend([-6.95, -1.05].iter().flat_map(|&e| (1..7).map(move |k| Point2::new(7.05 + 0.25 * k as f64, e))));
+        for p in mooring {
+            points.extend((-2..=2).map(|k| Point2::new(p.x - 0.25, p.y + 0.12 * k as f64)));
+        }
+        let fan = Fan { min_bearing: -65f64.to_radians(), max_bearing: 65f64.to_radians(), range_m: 20.0 };
+        carve(&map, Pose2::IDENTITY, fan, &points)
+    }
+
+    #[test]
+    fn a_hull_that_fits_the_structure_a_berth_over_is_vetoed_by_the_vessel_the_image_shows() {
+        let direct = |check: bool, c: &CandidateImage| {
+            DirectRegistration::new(AlignmentConfig::default(), check).register(c, &|| 0.0).0
+        };
+        // The structure alone takes the hull for the platform: 1.5 m south, a wrong factor.
+        let fooled = direct(false, &moored_boat(true)).expect("the structure alone registers");
+        assert!((fooled.correction.x + 1.5).abs() < 0.3, "{:?}", fooled.correction);
+        // With the boat the image shows, the truth explains more: the two disagree, no factor.
+        assert_eq!(direct(true, &moored_boat(true)).err(), Some("vessels disagree"));
+        // Where the image shows no vessel there is nothing to check against.
+        assert_eq!(direct(true, &moored_boat(false)).map(|r| r.correction), Ok(fooled.correction));
+    }
+
     #[test]
     fn the_fallback_registers_with_the_second_only_where_the_first_gives_no_factor() {
         let strict = AlignmentConfig { min_overlap: 1.01, ..AlignmentConfig::default() };
         let c = candidate(&scattered_pilings());
         let either = |first: AlignmentConfig| Fallback {
-            first: Box::new(DirectRegistration::new(first)),
-            then: Box::new(DirectRegistration::new(AlignmentConfig::default())),
+            first: Box::new(DirectRegistration::new(first, true)),
+            then: Box::new(DirectRegistration::new(AlignmentConfig::default(), true)),
         };
         let icps = |s: &StageSeconds| s.iter().filter(|(stage, _)| *stage == "icp").count();
         // The first registers: the second is not asked.

@@ -6,7 +6,7 @@
 //! driver gathers them.
 
 use super::mission::MissionConfig;
-use super::overhead::{CameraModel, render_overhead};
+use super::overhead::{CameraModel, relief_of, render_overhead};
 use super::sonar::{AcousticScene, PingGeometry, SonarSynthesizer, speed_of_sound};
 use super::world::World;
 use crate::geometry::{Point2, Pose2};
@@ -182,11 +182,12 @@ impl<'a> SampleMaker<'a> {
     }
 }
 
-/// The world's overhead mask as the SLAM would load it (rendered at `resolution_m`).
+/// The world's overhead mask as the SLAM would load it from a simulated mission's map file
+/// (rendered at `resolution_m`, its relief displacement removed).
 pub fn world_mask(world: &World, resolution_m: f64) -> OverheadMap {
     let camera = CameraModel { resolution_m, texture: false, ..CameraModel::default() };
     let image = render_overhead(world, &camera);
-    OverheadMap::from_mask_image(&image.mask, &image.grid, world.georef)
+    relief_of(world, &camera).remove_from(&OverheadMap::from_mask_image(&image.mask, &image.grid, world.georef))
 }
 
 fn npy_header(shape: &[usize]) -> Vec<u8> {

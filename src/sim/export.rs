@@ -3,7 +3,7 @@
 //! preview picture.
 
 use super::mission::{MissionConfig, SIM_EPOCH_UNIX_NS, run_mission};
-use super::overhead::{CameraModel, render_overhead};
+use super::overhead::{CameraModel, relief_of, render_overhead};
 use super::trajectory::Trajectory;
 use super::world::{ObjectClass, World};
 use crate::eval::pictures::{save_png, world_picture};
@@ -48,9 +48,10 @@ pub fn tum_line(t_s: f64, g: &GroundTruth) -> String {
     format!("{t_s:.6} {:.6} {:.6} {:.6} 0 0 {s:.9} {c:.9}", g.north, g.east, g.depth)
 }
 
-/// The map file of a simulated mission: the mask and image written beside it, and the initial
-/// fix as the paper has it, the true start perturbed by sigma 1 m and 1 deg (seeded).
-pub fn simulated_map(world: &World, start: GroundTruth, seed: u64) -> MapConfig {
+/// The map file of a simulated mission: the mask and image written beside it, how the camera
+/// took them, and the initial fix as the paper has it, the true start perturbed by sigma 1 m and
+/// 1 deg (seeded).
+pub fn simulated_map(world: &World, camera: &CameraModel, start: GroundTruth, seed: u64) -> MapConfig {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0F1C_5EED);
     let unit = Normal::new(0.0, 1.0).expect("unit normal");
     let mut n = || unit.sample(&mut rng);
@@ -60,7 +61,7 @@ pub fn simulated_map(world: &World, start: GroundTruth, seed: u64) -> MapConfig 
         overhead_mask: Some("overhead_mask.png".into()),
         outlines: None,
         colours: Default::default(),
-        relief: None,
+        relief: Some(relief_of(world, camera)),
         initial_north_m: start.north + n(),
         initial_east_m: start.east + n(),
         initial_heading_deg: start.yaw.to_degrees() + n(),
@@ -140,7 +141,7 @@ pub fn write_overhead_map(
     }
     let p = dir.join("outlines.geojson");
     std::fs::write(&p, outlines_geojson(world)).map_err(io(&p))?;
-    Ok(simulated_map(world, start, seed))
+    Ok(simulated_map(world, camera, start, seed))
 }
 
 pub fn write_simulation(

@@ -4,7 +4,7 @@
 
 use super::world::{ObjectClass, World, WorldObject};
 use crate::geometry::Point2;
-use crate::overhead::{ImageGrid, MaskClass};
+use crate::overhead::{ImageGrid, MaskClass, ReliefDisplacement};
 use crate::raster::fill_polygon;
 use image::{Rgb, RgbImage};
 
@@ -71,6 +71,22 @@ fn colour_of(o: &WorldObject) -> [f64; 3] {
         (_, "breakwater") => [140.0, 132.0, 118.0],
         (_, "finger-dock") => [175.0, 165.0, 140.0],
         _ => [160.0, 140.0, 110.0],
+    }
+}
+
+/// The freeboard the simulated harbour's map states for its structures: what a surveyor would
+/// write for floating docks and fixed piers of about 1.2-2 m (the worlds' decks).
+pub const STATED_TOP_HEIGHT_M: f64 = 1.5;
+
+/// How the simulated camera took the image, as a map file states it: its altitude, the point
+/// under it (the centre of the image) and the structures' stated freeboard.
+pub fn relief_of(world: &World, camera: &CameraModel) -> ReliefDisplacement {
+    let (lo, hi) = extent_ned(world);
+    ReliefDisplacement {
+        camera_altitude_m: camera.altitude_m,
+        nadir_north_m: (lo.x + hi.x) / 2.0,
+        nadir_east_m: (lo.y + hi.y) / 2.0,
+        height_m: STATED_TOP_HEIGHT_M,
     }
 }
 

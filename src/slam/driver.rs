@@ -157,12 +157,13 @@ pub struct NoiseConfig {
     /// reckoning really errs by over a 2 m step: about 0.1 m from the DVL's noise. Its turn
     /// errs by about 0.1 deg with the integrated gyro (0.0014 rad RMS on the fly-throughs,
     /// `benches/odometry_error.py`); with a gyro bias in the graph (below) the turn goes through
-    /// it, a `GyroYawFactor` of this yaw sigma, and 0.002 rad is then right. Without one the
-    /// default stays at 0.01 rad: on the simulator's masks as painted, 0.002 rad put the
-    /// fly-throughs' map-frame error up (0.459 and 0.504 m against 0.434 m in val-marina,
-    /// docs/results.md). Twice as loose in position, the overhead-image factors could not carry
-    /// a correction back along the track (`benches/fly_through_table.py` with `[noise]`
-    /// overrides).
+    /// it, a `GyroYawFactor` of this yaw sigma. 0.004 rad, about three times that RMS: on the
+    /// fly-throughs 0.002 and 0.006 rad gave 0.407 and 0.413 m of map-frame error in
+    /// val-marina against 0.392 m (docs/results.md, 2026-12-18), a spread as wide as the
+    /// choice's margin. Without a gyro bias it must be looser (0.01 rad), or the gyro's drift
+    /// is held against the compass. Twice as loose in position, the overhead-image factors
+    /// could not carry a correction back along the track (`benches/fly_through_table.py` with
+    /// `[noise]` overrides).
     pub odometry_sigmas: [f64; 3],
     /// The AHRS heading at each keyframe as a factor, degrees (0: none). With a heading bias
     /// (below) this is only its fast, white part; without one it must be wider than the
@@ -178,10 +179,10 @@ pub struct NoiseConfig {
     /// the turns between keyframes go through: stationary sigma, deg/s (0: none, the turn is the
     /// odometry's yaw), and correlation time, seconds. A gyro calibrated at boot keeps a bias of
     /// about a hundredth of a degree per second that wanders over minutes (SITL's raw gyro
-    /// turned 0.8 deg from the truth in 92 s): 0.01 deg/s with 600 s, and odometry yaw 0.002
-    /// rad, is what to set (docs/results.md: with relief removed from the mask it brings the
-    /// relative yaw below the baseline's); off by default with the default yaw. At 0.05 deg/s
-    /// the bias took up the simulator's compass error (1 deg, 120 s) as drift.
+    /// turned 0.8 deg from the truth in 92 s): 0.01 deg/s with 600 s. With it the relative yaw
+    /// error of the fly-throughs is below the baseline's (0.468 against 0.594 deg in
+    /// val-marina; 0.673 without it). At 0.05 deg/s the bias took up the simulator's compass
+    /// error (1 deg, 120 s) as drift.
     pub gyro_bias_sigma_deg_s: f64,
     pub gyro_bias_correlation_s: f64,
     /// Velocity uncertainty while dead reckoning holds the velocity across a DVL dropout, m/s:
@@ -200,11 +201,11 @@ impl Default for NoiseConfig {
     fn default() -> Self {
         Self {
             prior_sigmas: [0.1, 0.1, 0.01],
-            odometry_sigmas: [0.1, 0.1, 0.01],
+            odometry_sigmas: [0.1, 0.1, 0.004],
             heading_sigma_deg: 0.5,
             heading_bias_sigma_deg: 1.5,
             heading_bias_correlation_s: 200.0,
-            gyro_bias_sigma_deg_s: 0.0,
+            gyro_bias_sigma_deg_s: 0.01,
             gyro_bias_correlation_s: 600.0,
             dropout_velocity_sigma_mps: 0.1,
         }
