@@ -1,6 +1,7 @@
 //! The overhead map: a georeferenced class mask of the harbour reduced to what does not move
-//! (static structure), held in tiles so that a 400 Mpx harbour costs memory only where there is
-//! structure, and read row by row from its PNG so that it is never held twice.
+//! (static structure) and, apart, the vessels the image saw, held in tiles so that a 400 Mpx
+//! harbour costs memory only where there is something, and read row by row from its PNG so that
+//! it is never held twice.
 //!
 //! Pixels map to NED metres from the map's georeference through one affine transform (the
 //! world file's six terms, rotation included, turned from UTM into the local tangent plane).
@@ -352,8 +353,8 @@ fn zone_of_prj(wkt: &str) -> Option<(u8, bool)> {
 /// Side length of a mask tile, pixels.
 pub const TILE: usize = 256;
 
-/// The static-structure mask: a pixel is structure or not. Tiles without structure are not
-/// stored.
+/// The static-structure mask (a pixel is structure or not) and the vessels' beside it. Tiles
+/// holding neither are not stored.
 #[derive(Debug, Clone)]
 pub struct OverheadMap {
     pub georef: Georeference,
