@@ -182,8 +182,8 @@ pub enum Outlines {
 /// Sonar CFAR points straight to the mask's structure outlines. The sonar hears hulls, and a
 /// row of moored hulls shifted by one slip fits the finger docks beside them as well as the
 /// truth fits the pier's pilings: with `vessel_check`, where the image shows vessels in the
-/// footprint, the points are aligned to the structure and vessels together as well, and an
-/// alignment there that disagrees with the structure's (beyond both their covariances) gives
+/// footprint, the points are aligned to the structure and vessels together as well, and where
+/// that finds another solution than the structure alone (`same_solution`) the keyframe gives
 /// no factor. Vessels move, so they only ever veto.
 pub struct DirectRegistration {
     alignment: OutlineAlignment,
