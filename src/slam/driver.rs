@@ -179,10 +179,10 @@ pub struct NoiseConfig {
     /// the turns between keyframes go through: stationary sigma, deg/s (0: none, the turn is the
     /// odometry's yaw), and correlation time, seconds. A gyro calibrated at boot keeps a bias of
     /// about a hundredth of a degree per second that wanders over minutes (SITL's raw gyro
-    /// turned 0.8 deg from the truth in 92 s): 0.01 deg/s with 600 s. With it the relative yaw
-    /// error of the fly-throughs is below the baseline's (0.468 against 0.594 deg in
-    /// val-marina; 0.673 without it). At 0.05 deg/s the bias took up the simulator's compass
-    /// error (1 deg, 120 s) as drift.
+    /// turned 0.8 deg from the truth in 92 s): 0.01 deg/s with 600 s. With it the hybrid's
+    /// relative yaw error on the val-marina fly-throughs is 0.468 deg (0.673 without it), below
+    /// the baseline's 0.531 deg (which has the bias too). At 0.05 deg/s the bias took up the
+    /// simulator's compass error (1 deg, 120 s) as drift.
     pub gyro_bias_sigma_deg_s: f64,
     pub gyro_bias_correlation_s: f64,
     /// Velocity uncertainty while dead reckoning holds the velocity across a DVL dropout, m/s:
