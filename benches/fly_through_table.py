@@ -89,8 +89,12 @@ def registrations(d, method_dir):
         f = line.split(",")
         if f[2] == "registered":
             g = truth[min(bisect.bisect_left(times, float(f[1])), len(truth) - 1)]
-            # time, north, east, yaw, carved north, east, yaw, overlap
-            yield [float(f[1])] + [float(v) for v in f[3:10]], g, f[-1] == "true", f[10], (int(f[11]), float(f[12]), float(f[13]))
+            # time, north, east, yaw, carved north, east, yaw, overlap; an accepted one as the factor
+            # that entered the graph (a pooled mean's pose where the measurement was pooled)
+            fields = [float(f[1])] + [float(v) for v in f[3:10]]
+            if f[-1] == "true" and len(f) > 15 and f[14]:
+                fields[1:4] = [float(v) for v in f[14:17]]
+            yield fields, g, f[-1] == "true", f[10], (int(f[11]), float(f[12]), float(f[13]))
 
 
 def wrong(position_m, heading_deg):

@@ -36,6 +36,9 @@ pub struct GlobalFactorConfig {
     /// Largest heading disagreement with the estimate, degrees. The estimate's heading rests on
     /// the compass (about 1 deg): a measurement further off comes from a map that is turned.
     pub max_heading_disagreement_deg: f64,
+    /// Pooled measurements enter only as the mean of this many that agree within `pool_keyframes`.
+    pub pool_size: usize,
+    pub pool_keyframes: usize,
     pub kernel: RobustKernel,
 }
 
@@ -49,6 +52,8 @@ impl Default for GlobalFactorConfig {
             odometry_sigmas: [0.1, 0.1, 0.005],
             revision_keyframes: 60,
             max_heading_disagreement_deg: 3.0,
+            pool_size: 2,
+            pool_keyframes: 10,
             kernel: RobustKernel::Cauchy { k: 1.0 },
         }
     }
@@ -60,6 +65,8 @@ pub struct GlobalMeasurement {
     pub key: usize,
     pub pose: Pose2,
     pub covariance: Mat3,
+    /// Too weak to be used alone: pooled with others that agree (`GlobalFactorConfig::pool`).
+    pub pooled: bool,
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -80,6 +87,8 @@ pub struct GlobalStats {
 pub struct GlobalFactors {
     config: GlobalFactorConfig,
     window: Vec<(GlobalMeasurement, bool)>,
+    /// Pooled measurements inside the gate, not yet in a mean.
+    pool: Vec<GlobalMeasurement>,
     /// Recent measurements the gate shut out.
     challengers: Vec<GlobalMeasurement>,
     /// A measurement joined the challengers since the last revision was looked for.
@@ -107,7 +116,9 @@ impl GlobalFactors {
 
     /// Gates `m`, checks it against the window, and adds to `graph` every measurement of the
     /// largest consistent set that is not in it yet. True when factors were added. One the gate
-    /// shuts out joins the challengers (`proposed_revision`).
+    /// shuts out joins the challengers (`proposed_revision`). A pooled one goes into the pool
+    /// first, and what comes on from there is the mean of the pool's consistent set: already a
+    /// consensus, it enters once inside the gate.
     pub fn insert(&mut self, m: GlobalMeasurement, graph: &mut PoseGraph, values: &Values) -> bool {
         let c = self.config;
         self.stats.received += 1;
@@ -121,6 +132,18 @@ impl GlobalFactors {
             self.reject("unknown keyframe");
             return false;
         }
+        let pooled = m.pooled;
+        let m = if pooled {
+            match self.pool(m, values) {
+                Some(mean) => mean,
+                None => {
+                    self.reject(IN_THE_POOL);
+                    return false;
+                }
+            }
+        } else {
+            m
+        };
         let oldest = m.key.saturating_sub(c.window_keyframes);
         if let Err(why) = self.gate(&m, graph, values) {
             self.reject(why);
@@ -137,7 +160,10 @@ impl GlobalFactors {
             self.reject("inconsistent with the others");
         }
         self.window.retain(|(w, _)| w.key >= oldest);
-        self.window.push((m, false));
+        self.window.push((m, pooled));
+        if pooled {
+            return self.enter(m, graph);
+        }
         let window: Vec<GlobalMeasurement> = self.window.iter().map(|(w, _)| *w).collect();
         let set = self.agreeing(&window, values);
         if set.len() < c.min_consistent.max(1) {
@@ -150,6 +176,21 @@ impl GlobalFactors {
             }
         }
         added
+    }
+
+    /// Adds the pooled `m` to the pool. When `pool_size` of the last `pool_keyframes` agree with
+    /// it, they leave the pool as their mean at its keyframe.
+    fn pool(&mut self, m: GlobalMeasurement, values: &Values) -> Option<GlobalMeasurement> {
+        let c = self.config;
+        self.pool.retain(|p| p.key + c.pool_keyframes >= m.key && p.key < values.len());
+        self.pool.push(m);
+        let set = self.agreeing(&self.pool, values);
+        if set.len() < c.pool_size.max(1) || !set.contains(&(self.pool.len() - 1)) {
+            return None;
+        }
+        let members: Vec<GlobalMeasurement> = set.iter().map(|&i| self.pool[i]).collect();
+        self.pool.retain(|p| !members.contains(p));
+        pooled_mean(&members, values, c.odometry_sigmas)
     }
 
     /// The largest set of `ms` that agree pairwise (`consistent`), as indices.
@@ -264,8 +305,28 @@ impl GlobalFactors {
     }
 }
 
+/// The information-weighted mean of `ms` at the keyframe of the newest, each carried there by
+/// the estimate's motion (its uncertainty that of `odometry_sigmas` per keyframe).
+fn pooled_mean(ms: &[GlobalMeasurement], values: &Values, odometry_sigmas: [f64; 3]) -> Option<GlobalMeasurement> {
+    let newest = *ms.iter().max_by_key(|m| m.key)?;
+    let s = odometry_sigmas;
+    let step = Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2]));
+    let (mut information, mut weighted) = (Mat3::zeros(), Tangent::zeros());
+    for p in ms {
+        let motion = values.at(p.key).between(&values.at(newest.key));
+        let carry = motion.inverse().adjoint();
+        let covariance = carry * p.covariance * carry.transpose() + step * p.key.abs_diff(newest.key) as f64;
+        let lambda = covariance.try_inverse()?;
+        weighted += lambda * newest.pose.local(&p.pose.compose(&motion));
+        information += lambda;
+    }
+    let covariance = information.try_inverse()?;
+    Some(GlobalMeasurement { pose: newest.pose.retract(&(covariance * weighted)), covariance, ..newest })
+}
+
 const OUTSIDE_THE_GATE: &str = "outside the gate";
 const HEADING_DISAGREES: &str = "heading disagrees";
+const IN_THE_POOL: &str = "pooled, no mean yet";
 
 fn mahalanobis2(e: &Tangent, cov: &Mat3) -> f64 {
     cov.try_inverse().map_or(f64::INFINITY, |inf| (e.transpose() * inf * e)[(0, 0)])
@@ -301,7 +362,34 @@ mod tests {
             key,
             pose: Pose2::new(key as f64 + dx, 0.3, 0.0),
             covariance: Mat3::from_diagonal(&Tangent::new(0.04, 0.04, 1e-4)),
+            pooled: false,
         }
+    }
+
+    #[test]
+    fn pooled_ones_enter_only_as_the_mean_of_two_that_agree() {
+        let (mut g, v) = chain(20);
+        let mut f = GlobalFactors::new(GlobalFactorConfig::default());
+        // A network's registrations: half a metre each, 0.4 m apart.
+        let weak = |k: usize, dx: f64| GlobalMeasurement {
+            covariance: Mat3::from_diagonal(&Tangent::new(0.25, 0.25, 1e-3)),
+            pooled: true,
+            ..m(k, dx)
+        };
+        assert!(!f.insert(weak(3, 0.2), &mut g, &v), "alone it waits");
+        assert_eq!(f.stats.rejected.get(IN_THE_POOL), Some(&1));
+        assert!(f.insert(weak(5, -0.2), &mut g, &v), "the second that agrees brings their mean in");
+        assert_eq!(f.accepted.len(), 1);
+        let mean = f.accepted[0];
+        assert_eq!(mean.key, 5);
+        assert!((mean.pose.x - 5.0).abs() < 0.05 && (mean.pose.y - 0.3).abs() < 1e-6, "{:?}", mean.pose);
+        assert!(mean.covariance[(0, 0)] < 0.6 * weak(5, 0.0).covariance[(0, 0)], "{}", mean.covariance);
+        // The pool is spent: a third waits again; one 3 m off agrees with none; one more than
+        // `pool_keyframes` later finds the third gone.
+        assert!(!f.insert(weak(8, 0.0), &mut g, &v));
+        assert!(!f.insert(weak(9, 3.0), &mut g, &v));
+        assert!(!f.insert(weak(19, 0.0), &mut g, &v));
+        assert_eq!((f.stats.accepted, f.stats.rejected.get(IN_THE_POOL)), (1, Some(&4)));
     }
 
     #[test]

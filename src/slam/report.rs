@@ -112,20 +112,25 @@ pub fn write_outputs(run: &OfflineRun, config: &SlamConfig, report: &SlamReport,
 /// One line per overhead-image query: the keyframe, its time, the registration's verdict and,
 /// when it registered, the measured pose, the pose it was carved at, the overlap, which
 /// registration found it, the keyframe's sonar points and the measurement's sigmas (position:
-/// the root of the position block's trace); then whether the factor entered the graph.
+/// the root of the position block's trace); then the pose of the factor that entered the graph
+/// at the keyframe (the measurement's, or a pooled mean's), empty when none did.
 fn overhead_csv(run: &OfflineRun) -> String {
-    let accepted: std::collections::HashSet<usize> = run.slam.global.accepted.iter().map(|m| m.key).collect();
+    let accepted: std::collections::HashMap<usize, crate::geometry::Pose2> =
+        run.slam.global.accepted.iter().map(|m| (m.key, m.pose)).collect();
     let mut s = String::from(
         "keyframe,time,result,north,east,yaw,carved_north,carved_east,carved_yaw,overlap,registration,\
-         sonar_points,sigma_position_m,sigma_heading_deg,in_graph\n",
+         sonar_points,sigma_position_m,sigma_heading_deg,factor_north,factor_east,factor_yaw,in_graph\n",
     );
     for o in &run.overhead_outcomes {
         let t = run.slam.keyframes.get(o.key).map_or(f64::NAN, |k| k.time);
         match &o.result {
             Ok(f) => {
                 let (m, c, cov) = (f.measurement.pose, f.carved_at, f.measurement.covariance);
+                let factor = accepted
+                    .get(&o.key)
+                    .map_or_else(|| ",,".to_string(), |p| format!("{:.3},{:.3},{:.5}", p.x, p.y, p.yaw));
                 s.push_str(&format!(
-                    "{},{t:.3},registered,{:.3},{:.3},{:.5},{:.3},{:.3},{:.5},{:.3},{},{},{:.3},{:.3},{}\n",
+                    "{},{t:.3},registered,{:.3},{:.3},{:.5},{:.3},{:.3},{:.5},{:.3},{},{},{:.3},{:.3},{factor},{}\n",
                     o.key,
                     m.x,
                     m.y,
@@ -138,10 +143,10 @@ fn overhead_csv(run: &OfflineRun) -> String {
                     f.sonar_points,
                     (cov[(0, 0)] + cov[(1, 1)]).sqrt(),
                     cov[(2, 2)].sqrt().to_degrees(),
-                    accepted.contains(&o.key)
+                    accepted.contains_key(&o.key)
                 ));
             }
-            Err(why) => s.push_str(&format!("{},{t:.3},{why},,,,,,,,,,,,false\n", o.key)),
+            Err(why) => s.push_str(&format!("{},{t:.3},{why},,,,,,,,,,,,,,,false\n", o.key)),
         }
     }
     s
