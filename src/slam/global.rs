@@ -5,6 +5,10 @@
 //! them agree with each other through the odometry between them (as PCM does for loop
 //! closures), and the factor carries a robust kernel.
 //!
+//! A measurement too weak to be used alone (the network's, from a few dozen returns: a fifth of
+//! them are over 1 m or 2 deg off, within their own sigmas) is pooled: only the mean of two that
+//! agree enters.
+//!
 //! The gate trusts the estimate, so factors accepted wrongly (a pair one pier finger off that
 //! happened to agree, or a few turned by 2-3 deg) move it and then shut the right ones out. The right ones still agree with
 //! each other: once enough measurements outside the gate agree, and accepted factors contradict
@@ -65,7 +69,7 @@ pub struct GlobalMeasurement {
     pub key: usize,
     pub pose: Pose2,
     pub covariance: Mat3,
-    /// Too weak to be used alone: pooled with others that agree (`GlobalFactorConfig::pool`).
+    /// Too weak to be used alone: pooled with others that agree (`GlobalFactorConfig::pool_size`).
     pub pooled: bool,
 }
 
@@ -87,7 +91,7 @@ pub struct GlobalStats {
 pub struct GlobalFactors {
     config: GlobalFactorConfig,
     window: Vec<(GlobalMeasurement, bool)>,
-    /// Pooled measurements inside the gate, not yet in a mean.
+    /// Pooled measurements not yet in a mean.
     pool: Vec<GlobalMeasurement>,
     /// Recent measurements the gate shut out.
     challengers: Vec<GlobalMeasurement>,
@@ -306,7 +310,9 @@ impl GlobalFactors {
 }
 
 /// The information-weighted mean of `ms` at the keyframe of the newest, each carried there by
-/// the estimate's motion (its uncertainty that of `odometry_sigmas` per keyframe).
+/// the estimate's motion (its uncertainty that of `odometry_sigmas` per keyframe). Its
+/// covariance takes them as independent: on the fly-throughs the network's means err by what
+/// that says (docs/results.md).
 fn pooled_mean(ms: &[GlobalMeasurement], values: &Values, odometry_sigmas: [f64; 3]) -> Option<GlobalMeasurement> {
     let newest = *ms.iter().max_by_key(|m| m.key)?;
     let s = odometry_sigmas;
