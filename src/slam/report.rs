@@ -113,7 +113,7 @@ pub fn write_outputs(run: &OfflineRun, config: &SlamConfig, report: &SlamReport,
 /// when it registered, the measured pose, the pose it was carved at, the overlap, which
 /// registration found it, the keyframe's sonar points and the measurement's sigmas (position:
 /// the root of the position block's trace); then the pose of the factor that entered the graph
-/// at the keyframe (the measurement's, or a pooled mean's), empty when none did.
+/// at the keyframe (the measurement's, or a pooled mean's; empty when none did) and whether one did.
 fn overhead_csv(run: &OfflineRun) -> String {
     let accepted: std::collections::HashMap<usize, crate::geometry::Pose2> =
         run.slam.global.accepted.iter().map(|m| (m.key, m.pose)).collect();
