@@ -189,7 +189,7 @@ impl OverheadAiding {
         };
         let ad = self.mount.adjoint();
         let covariance = ad * cov_c * ad.transpose();
-        let measurement = GlobalMeasurement { key: q.key, pose, covariance, pooled: r.pooled };
+        let measurement = GlobalMeasurement { key: q.key, pose, covariance };
         let factor = OverheadFactor {
             measurement,
             carved_at: q.estimate,

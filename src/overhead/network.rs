@@ -59,10 +59,6 @@ pub struct NetworkConfig {
     /// network's guess, and the outline ICP's information does not know how good it is. What
     /// the shipped network's accepted factors err by on the val-marina fly-throughs.
     pub sigma_floor: [f64; 3],
-    /// The network's factors enter the graph only as the mean of two that agree (`[global_factors]
-    /// pool_size`): one alone, from a few dozen returns, is more than 1 m or 2 deg off a fifth of
-    /// the time (docs/results.md).
-    pub pooled: bool,
 }
 
 impl Default for NetworkConfig {
@@ -73,7 +69,6 @@ impl Default for NetworkConfig {
             threads: 2,
             min_sonar_points: 10,
             sigma_floor: [0.3, 0.3, 0.012],
-            pooled: true,
         }
     }
 }
@@ -230,7 +225,6 @@ pub struct NetworkRegistration {
     structure_probability: f32,
     min_sonar_points: usize,
     sigma_floor: [f64; 3],
-    pooled: bool,
 }
 
 impl NetworkRegistration {
@@ -242,7 +236,6 @@ impl NetworkRegistration {
             structure_probability: config.structure_probability,
             min_sonar_points: config.min_sonar_points,
             sigma_floor: config.sigma_floor,
-            pooled: config.pooled,
         })
     }
 }
@@ -281,7 +274,6 @@ impl OverheadRegistration for NetworkRegistration {
                 let covariance =
                     (r.information + Mat3::identity() * 1e-9).try_inverse().ok_or("degenerate information")?;
                 r.information = (covariance + floor).try_inverse().ok_or("degenerate information")?;
-                r.pooled = self.pooled;
                 Ok(r)
             },
         );

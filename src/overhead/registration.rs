@@ -25,8 +25,6 @@ pub struct Registration {
     pub target_points: usize,
     /// The registration that found it (`OverheadRegistration::name`).
     pub by: &'static str,
-    /// Too weak to be a factor alone: the graph pools it with others (`GlobalMeasurement::pooled`).
-    pub pooled: bool,
 }
 
 /// Seconds a registration spent per stage, from the caller's clock.
@@ -167,7 +165,6 @@ impl OutlineAlignment {
             source_points: source.len(),
             target_points: target.points.len(),
             by,
-            pooled: false,
         })
     }
 }

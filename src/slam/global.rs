@@ -5,9 +5,9 @@
 //! them agree with each other through the odometry between them (as PCM does for loop
 //! closures), and the factor carries a robust kernel.
 //!
-//! A measurement too weak to be used alone (the network's, from a few dozen returns: a fifth of
-//! them are over 1 m or 2 deg off, within their own sigmas) is pooled: only the mean of two that
-//! agree enters.
+//! A measurement too weak to be used alone (the network's, from a few dozen returns, a fifth of
+//! them over 1 m or 2 deg off within their own sigmas; the direct registration's from a sliver
+//! of structure) is pooled: only the mean of two that agree enters.
 //!
 //! The gate trusts the estimate, so factors accepted wrongly (a pair one pier finger off that
 //! happened to agree, or a few turned by 2-3 deg) move it and then shut the right ones out. The right ones still agree with
@@ -40,7 +40,12 @@ pub struct GlobalFactorConfig {
     /// Largest heading disagreement with the estimate, degrees. The estimate's heading rests on
     /// the compass (about 1 deg): a measurement further off comes from a map that is turned.
     pub max_heading_disagreement_deg: f64,
-    /// Pooled measurements enter only as the mean of this many that agree within `pool_keyframes`.
+    /// Measurements stating a position sigma (the root of the position block's trace, before
+    /// `sigma_floor`) above this, metres, are pooled: they enter only as the mean of `pool_size`
+    /// that agree within `pool_keyframes` (infinite: none are). 0.3 m: what the network's
+    /// registrations err by (its `sigma_floor`), so that all of those are pooled, and the direct
+    /// registration's weakest.
+    pub pool_above_sigma_m: f64,
     pub pool_size: usize,
     pub pool_keyframes: usize,
     pub kernel: RobustKernel,
@@ -56,6 +61,7 @@ impl Default for GlobalFactorConfig {
             odometry_sigmas: [0.1, 0.1, 0.005],
             revision_keyframes: 60,
             max_heading_disagreement_deg: 3.0,
+            pool_above_sigma_m: 0.3,
             pool_size: 2,
             pool_keyframes: 10,
             kernel: RobustKernel::Cauchy { k: 1.0 },
@@ -69,8 +75,6 @@ pub struct GlobalMeasurement {
     pub key: usize,
     pub pose: Pose2,
     pub covariance: Mat3,
-    /// Too weak to be used alone: pooled with others that agree (`GlobalFactorConfig::pool_size`).
-    pub pooled: bool,
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -131,12 +135,12 @@ impl GlobalFactors {
             c.sigma_floor[1].powi(2),
             c.sigma_floor[2].powi(2),
         ));
+        let pooled = (m.covariance[(0, 0)] + m.covariance[(1, 1)]).sqrt() > c.pool_above_sigma_m;
         let m = GlobalMeasurement { covariance: m.covariance + floor, ..m };
         if m.key >= values.len() || !m.pose.is_finite() {
             self.reject("unknown keyframe");
             return false;
         }
-        let pooled = m.pooled;
         let m = if pooled {
             match self.pool(m, values) {
                 Some(mean) => mean,
@@ -368,7 +372,6 @@ mod tests {
             key,
             pose: Pose2::new(key as f64 + dx, 0.3, 0.0),
             covariance: Mat3::from_diagonal(&Tangent::new(0.04, 0.04, 1e-4)),
-            pooled: false,
         }
     }
 
@@ -376,10 +379,9 @@ mod tests {
     fn pooled_ones_enter_only_as_the_mean_of_two_that_agree() {
         let (mut g, v) = chain(20);
         let mut f = GlobalFactors::new(GlobalFactorConfig::default());
-        // A network's registrations: half a metre each, 0.4 m apart.
+        // Weak registrations: half a metre each (over `pool_above_sigma_m`), 0.4 m apart.
         let weak = |k: usize, dx: f64| GlobalMeasurement {
             covariance: Mat3::from_diagonal(&Tangent::new(0.25, 0.25, 1e-3)),
-            pooled: true,
             ..m(k, dx)
         };
         assert!(!f.insert(weak(3, 0.2), &mut g, &v), "alone it waits");
