@@ -168,6 +168,7 @@ impl GlobalFactors {
             self.reject("inconsistent with the others");
         }
         self.window.retain(|(w, _)| w.key >= oldest);
+        // A mean is a consensus already: it enters at once, and in the window it backs later ones.
         self.window.push((m, pooled));
         if pooled {
             return self.enter(m, graph);
