@@ -247,6 +247,14 @@ def main():
                 f"p90 {q(pos, 0.9):.2f} m, max {max(pos):.2f} m; heading median {q(yaw, 0.5):.2f} deg, p90 {q(yaw, 0.9):.2f} deg, "
                 f"max {max(yaw):.2f} deg"
             )
+            # By the registration's stated position sigma against the graph's pooling threshold
+            # (`pool_above_sigma_m`, 0.3 m), and how far off against what it stated.
+            weak = [e for e in some if e[3][1] > 0.3]
+            print(
+                f"      stated <= 0.3 m: {len(some) - len(weak)} ({n_wrong - sum(wrong(p, y) for p, y, _, _ in weak)} wrong), "
+                f"over: {len(weak)} ({sum(wrong(p, y) for p, y, _, _ in weak)} wrong); "
+                f"median error / stated sigma {q([e[0] / e[3][1] for e in some if e[3][1] > 0], 0.5):.2f}"
+            )
             # What the right and the wrong ones saw: median sonar points and stated sigmas.
             for verdict, group in (("right", [e for e in some if not wrong(e[0], e[1])]), ("wrong", [e for e in some if wrong(e[0], e[1])])):
                 if group:

@@ -130,13 +130,8 @@ impl GlobalFactors {
     pub fn insert(&mut self, m: GlobalMeasurement, graph: &mut PoseGraph, values: &Values) -> bool {
         let c = self.config;
         self.stats.received += 1;
-        let floor = Mat3::from_diagonal(&Tangent::new(
-            c.sigma_floor[0].powi(2),
-            c.sigma_floor[1].powi(2),
-            c.sigma_floor[2].powi(2),
-        ));
-        let pooled = (m.covariance[(0, 0)] + m.covariance[(1, 1)]).sqrt() > c.pool_above_sigma_m;
-        let m = GlobalMeasurement { covariance: m.covariance + floor, ..m };
+        let pooled = position_sigma_m(&m.covariance) > c.pool_above_sigma_m;
+        let m = GlobalMeasurement { covariance: m.covariance + variances(c.sigma_floor), ..m };
         if m.key >= values.len() || !m.pose.is_finite() {
             self.reject("unknown keyframe");
             return false;
@@ -191,7 +186,7 @@ impl GlobalFactors {
     /// it, they leave the pool as their mean at its keyframe.
     fn pool(&mut self, m: GlobalMeasurement, values: &Values) -> Option<GlobalMeasurement> {
         let c = self.config;
-        self.pool.retain(|p| p.key + c.pool_keyframes >= m.key && p.key < values.len());
+        self.pool.retain(|p| p.key + c.pool_keyframes >= m.key);
         self.pool.push(m);
         let set = self.agreeing(&self.pool, values);
         if set.len() < c.pool_size.max(1) || !set.contains(&(self.pool.len() - 1)) {
@@ -307,21 +302,18 @@ impl GlobalFactors {
     fn consistent(&self, a: &GlobalMeasurement, b: &GlobalMeasurement, values: &Values) -> bool {
         let motion = values.at(a.key).between(&values.at(b.key));
         let e = b.pose.local(&a.pose.compose(&motion));
-        let s = self.config.odometry_sigmas;
-        let steps = a.key.abs_diff(b.key) as f64;
-        let odometry = Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2])) * steps;
+        let odometry = variances(self.config.odometry_sigmas) * a.key.abs_diff(b.key) as f64;
         mahalanobis2(&e, &(a.covariance + b.covariance + odometry)) < self.config.gate_chi2
     }
 }
 
 /// The information-weighted mean of `ms` at the keyframe of the newest, each carried there by
 /// the estimate's motion (its uncertainty that of `odometry_sigmas` per keyframe). Its
-/// covariance takes them as independent: on the fly-throughs the network's means err by what
-/// that says (docs/results.md).
+/// covariance takes them as independent, which is optimistic where neighbouring keyframes share
+/// a mistake (the network's means on the fly-throughs: docs/results.md).
 fn pooled_mean(ms: &[GlobalMeasurement], values: &Values, odometry_sigmas: [f64; 3]) -> Option<GlobalMeasurement> {
     let newest = *ms.iter().max_by_key(|m| m.key)?;
-    let s = odometry_sigmas;
-    let step = Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2]));
+    let step = variances(odometry_sigmas);
     let (mut information, mut weighted) = (Mat3::zeros(), Tangent::zeros());
     for p in ms {
         let motion = values.at(p.key).between(&values.at(newest.key));
@@ -333,6 +325,17 @@ fn pooled_mean(ms: &[GlobalMeasurement], values: &Values, odometry_sigmas: [f64;
     }
     let covariance = information.try_inverse()?;
     Some(GlobalMeasurement { pose: newest.pose.retract(&(covariance * weighted)), covariance, ..newest })
+}
+
+/// The position sigma a measurement states: the root of its position block's trace, metres (what
+/// `pool_above_sigma_m` is compared with and `overhead_factors.csv` reports).
+pub fn position_sigma_m(covariance: &Mat3) -> f64 {
+    (covariance[(0, 0)] + covariance[(1, 1)]).sqrt()
+}
+
+/// The diagonal covariance of independent `sigmas` (m, m, rad).
+fn variances(sigmas: [f64; 3]) -> Mat3 {
+    Mat3::from_diagonal(&Tangent::new(sigmas[0].powi(2), sigmas[1].powi(2), sigmas[2].powi(2)))
 }
 
 const OUTSIDE_THE_GATE: &str = "outside the gate";

@@ -141,7 +141,7 @@ fn overhead_csv(run: &OfflineRun) -> String {
                     f.overlap,
                     f.by,
                     f.sonar_points,
-                    (cov[(0, 0)] + cov[(1, 1)]).sqrt(),
+                    super::global::position_sigma_m(&cov),
                     cov[(2, 2)].sqrt().to_degrees(),
                     accepted.contains_key(&o.key)
                 ));
