@@ -78,8 +78,10 @@ def outlines_map(d):
 
 def registrations(d, method_dir):
     """Each registration of a run's overhead_factors.csv with the truth at its keyframe:
-    (fields, truth row), whether it went into the graph, which registration found it, and
-    (sonar points, position sigma m, heading sigma deg) of its measurement."""
+    (fields, truth row), whether it went into the graph, which registration found it,
+    (sonar points, position sigma m, heading sigma deg) of its measurement, and the (north, east,
+    yaw) of the factor that entered the graph at its keyframe (a pooled mean's where the
+    measurement was pooled; None when none entered)."""
     csv = os.path.join(method_dir, "overhead_factors.csv")
     if not os.path.exists(csv):
         return
@@ -89,12 +91,11 @@ def registrations(d, method_dir):
         f = line.split(",")
         if f[2] == "registered":
             g = truth[min(bisect.bisect_left(times, float(f[1])), len(truth) - 1)]
-            # time, north, east, yaw, carved north, east, yaw, overlap; an accepted one as the factor
-            # that entered the graph (a pooled mean's pose where the measurement was pooled)
+            # time, north, east, yaw, carved north, east, yaw, overlap
             fields = [float(f[1])] + [float(v) for v in f[3:10]]
-            if f[-1] == "true" and len(f) > 15 and f[14]:
-                fields[1:4] = [float(v) for v in f[14:17]]
-            yield fields, g, f[-1] == "true", f[10], (int(f[11]), float(f[12]), float(f[13]))
+            in_graph = f[-1] == "true"
+            factor = [float(v) for v in f[14:17]] if in_graph and len(f) > 15 and f[14] else fields[1:4] if in_graph else None
+            yield fields, g, in_graph, f[10], (int(f[11]), float(f[12]), float(f[13])), factor
 
 
 def wrong(position_m, heading_deg):
@@ -102,14 +103,19 @@ def wrong(position_m, heading_deg):
     return position_m > 1.0 or heading_deg > 2.0
 
 
+def error(pose, g):
+    """Position (m) and absolute heading (deg) error of (north, east, yaw) against the truth row `g`."""
+    n, e, yaw = pose
+    return math.hypot(n - g[1], e - g[2]), abs(math.degrees(math.atan2(math.sin(yaw - g[3]), math.cos(yaw - g[3]))))
+
+
 def factor_errors(d, method_dir):
     """Position (m) and heading (deg) errors of the accepted overhead-image factors against the truth
     at their keyframes, with the registration that found each and what it saw."""
     errors = []
-    for (_, n, e, yaw, *_), g, in_graph, by, seen in registrations(d, method_dir):
+    for _, g, in_graph, by, seen, factor in registrations(d, method_dir):
         if in_graph:
-            dyaw = math.degrees(math.atan2(math.sin(yaw - g[3]), math.cos(yaw - g[3])))
-            errors.append((math.hypot(n - g[1], e - g[2]), abs(dyaw), by, seen))
+            errors.append((*error(factor, g), by, seen))
     return errors
 
 
@@ -117,7 +123,7 @@ def precise_direct_offsets(d, method_dir):
     """Accepted factors found by the direct registration with a stated position sigma of at most
     0.3 m: (north, east) offset from the truth, metres, and the true yaw."""
     out = []
-    for (_, n, e, *_), g, in_graph, by, (_, sigma_m, _) in registrations(d, method_dir):
+    for (_, n, e, *_), g, in_graph, by, (_, sigma_m, _), _ in registrations(d, method_dir):
         if in_graph and by == "direct" and sigma_m <= 0.3:
             out.append((n - g[1], e - g[2], g[3]))
     return out
@@ -152,15 +158,17 @@ def constant_offset(offsets):
 
 
 def carving_error_removed(d, method_dir):
-    """Every registration (accepted into the graph or not): (carving error, registration error)
-    against the truth, metres, and the share of the carving error left along its own direction
-    (0: the registration found the whole offset; 1: it said the estimate was right)."""
+    """Every registration (accepted into the graph or not), its measurement as registered:
+    (carving error, registration error) against the truth, metres, the share of the carving
+    error left along its own direction (0: the registration found the whole offset; 1: it said
+    the estimate was right), whether it is wrong, which registration found it, and its stated
+    position sigma."""
     out = []
-    for (_, n, e, _, cn, ce, *_), g, _, _, _ in registrations(d, method_dir):
+    for (_, n, e, yaw, cn, ce, *_), g, _, by, (_, sigma_m, _), _ in registrations(d, method_dir):
         carved, got = (cn - g[1], ce - g[2]), (n - g[1], e - g[2])
         c2 = carved[0] ** 2 + carved[1] ** 2
         left = (got[0] * carved[0] + got[1] * carved[1]) / c2 if c2 > 0.09 else None
-        out.append((math.sqrt(c2), math.hypot(*got), left))
+        out.append((math.sqrt(c2), math.hypot(*got), left, wrong(*error((n, e, yaw), g)), by, sigma_m))
     return out
 
 
@@ -275,6 +283,11 @@ def main():
             f"  {m}: {len(regs)} registrations; carving error median {q([r[0] for r in regs], 0.5):.2f} m, "
             f"after registration {q([r[1] for r in regs], 0.5):.2f} m; share left {q(left, 0.5) if left else float('nan'):.2f}"
         )
+        # Wrong ones as registered (before pooling), by registration and against the pooling threshold.
+        groups = sorted({(r[4], r[5] > 0.3) for r in regs})
+        print("    wrong as registered: " + ", ".join(
+            f"{by} stated {'over' if weak else '<='} 0.3 m {sum(r[3] for r in regs if (r[4], r[5] > 0.3) == (by, weak))}"
+            f" of {sum(1 for r in regs if (r[4], r[5] > 0.3) == (by, weak))}" for by, weak in groups))
     print()
     print("the direct registration's accepted factors with stated sigma <= 0.3 m (all runs): their offset")
     print("from the truth fitted as a constant in the map frame plus one in the vehicle frame, m (standard error)")
