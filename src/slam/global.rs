@@ -40,6 +40,14 @@ pub struct GlobalFactorConfig {
     /// Largest heading disagreement with the estimate, degrees. The estimate's heading rests on
     /// the compass (about 1 deg): a measurement further off comes from a map that is turned.
     pub max_heading_disagreement_deg: f64,
+    /// Largest heading disagreement in sigmas of the estimate's own marginal heading, but never
+    /// below `min_heading_gate_deg`. The estimate's heading (gyro and compass) is better known
+    /// than a registration's: on the fly-throughs most wrong factors are 2-3 deg off in
+    /// heading where the estimate is within a few tenths, and how far a registration turns the
+    /// estimate tells wrong from right better than anything else it reports (docs/results.md).
+    /// Against the marginal alone, not the measurement's sigma, which a wrong one understates.
+    pub max_heading_marginal_sigmas: f64,
+    pub min_heading_gate_deg: f64,
     /// Measurements stating a position sigma (the root of the position block's trace, before
     /// `sigma_floor`) above this, metres, are pooled: they enter only as the mean of `pool_size`
     /// that agree within `pool_keyframes` (infinite: none are). 0.3 m: what the network's
@@ -61,6 +69,8 @@ impl Default for GlobalFactorConfig {
             odometry_sigmas: [0.1, 0.1, 0.005],
             revision_keyframes: 60,
             max_heading_disagreement_deg: 3.0,
+            max_heading_marginal_sigmas: 3.0,
+            min_heading_gate_deg: 1.0,
             pool_above_sigma_m: 0.3,
             pool_size: 2,
             pool_keyframes: 10,
@@ -215,8 +225,9 @@ impl GlobalFactors {
         true
     }
 
-    /// Whether the current estimate admits `m`: its heading near the estimate's, its pose within
-    /// the Mahalanobis gate under the estimate's marginal covariance.
+    /// Whether the current estimate admits `m`: its heading near the estimate's (in degrees, then
+    /// in the marginal's heading sigmas), its pose within the Mahalanobis gate under the
+    /// estimate's marginal covariance.
     fn gate(&self, m: &GlobalMeasurement, graph: &mut PoseGraph, values: &Values) -> Result<(), &'static str> {
         let c = self.config;
         let e = values.at(m.key).local(&m.pose);
@@ -226,6 +237,10 @@ impl GlobalFactors {
         // Only then the marginal: it costs a factorisation.
         let marginal =
             graph.marginal_covariances(values, &[m.key]).ok().and_then(|mut v| v.pop()).ok_or("no marginal")?;
+        let heading_bound = c.max_heading_marginal_sigmas * marginal[(2, 2)].max(0.0).sqrt();
+        if e[2].abs() > heading_bound.max(c.min_heading_gate_deg.to_radians()) {
+            return Err(HEADING_DISAGREES);
+        }
         if mahalanobis2(&e, &(marginal + m.covariance)) > c.gate_chi2 {
             return Err(OUTSIDE_THE_GATE);
         }
@@ -436,6 +451,33 @@ mod tests {
         assert_eq!(f.stats.rejected.get("outside the gate"), Some(&1));
         assert!(f.insert(m(7, 0.0), &mut g, &v), "a consistent one joins the accepted set at once");
         assert_eq!(f.stats.accepted, 4);
+    }
+
+    #[test]
+    fn a_heading_turned_beyond_the_estimates_own_sigmas_is_shut_out_and_a_loose_estimate_admits_it() {
+        let turned = |key: usize, deg: f64| GlobalMeasurement {
+            pose: Pose2::new(key as f64, 0.3, deg.to_radians()),
+            ..m(key, 0.0)
+        };
+        // The chain's heading: 0.02 rad at the first keyframe, odometry 0.005 rad per keyframe.
+        let (mut g, v) = chain(10);
+        let mut f = GlobalFactors::new(GlobalFactorConfig::default());
+        let marginal = g.marginal_covariances(&v, &[4]).unwrap()[0];
+        let sigma_deg = marginal[(2, 2)].sqrt().to_degrees();
+        assert!((1.0..1.5).contains(&sigma_deg), "{sigma_deg}");
+        // 2.5 deg is within the Mahalanobis gate (its own sigma is 0.6 deg, the floor's 0.6 deg),
+        // and within the fixed 3 deg, but beyond three of the estimate's heading sigmas only
+        // where that sigma is below 0.83 deg.
+        assert!(!f.insert(turned(4, 2.5), &mut g, &v));
+        assert_eq!(f.stats.rejected.get(HEADING_DISAGREES), None, "a loose estimate admits it");
+        // Tied down in heading, the estimate shuts the same measurement out, and a small turn is
+        // held against the floor of 1 deg, not against the tighter three sigmas.
+        g.add_prior(4, v.at(4), NoiseModel::from_sigmas(1.0, 1.0, 0.002));
+        assert!(!f.insert(turned(5, 2.5), &mut g, &v));
+        assert_eq!(f.stats.rejected.get(HEADING_DISAGREES), Some(&1));
+        // At keyframe 5 three sigmas are 0.92 deg: 0.95 deg passes on the floor.
+        assert!(!f.insert(turned(5, 0.95), &mut g, &v));
+        assert_eq!(f.stats.rejected.get(HEADING_DISAGREES), Some(&1), "within the 1 deg floor");
     }
 
     fn optimized(g: &mut PoseGraph, v: &Values) -> Values {
