@@ -161,14 +161,15 @@ def carving_error_removed(d, method_dir):
     """Every registration (accepted into the graph or not), its measurement as registered:
     (carving error, registration error) against the truth, metres, the share of the carving
     error left along its own direction (0: the registration found the whole offset; 1: it said
-    the estimate was right), whether it is wrong, which registration found it, and its stated
-    position sigma."""
+    the estimate was right), whether it is wrong, which registration found it, its stated
+    position sigma, and how far it turned the carving heading (deg)."""
     out = []
-    for (_, n, e, yaw, cn, ce, *_), g, _, by, (_, sigma_m, _), _ in registrations(d, method_dir):
+    for (_, n, e, yaw, cn, ce, cyaw, _), g, _, by, (_, sigma_m, _), _ in registrations(d, method_dir):
         carved, got = (cn - g[1], ce - g[2]), (n - g[1], e - g[2])
         c2 = carved[0] ** 2 + carved[1] ** 2
         left = (got[0] * carved[0] + got[1] * carved[1]) / c2 if c2 > 0.09 else None
-        out.append((math.sqrt(c2), math.hypot(*got), left, wrong(*error((n, e, yaw), g)), by, sigma_m))
+        turned = abs(math.degrees(math.atan2(math.sin(yaw - cyaw), math.cos(yaw - cyaw))))
+        out.append((math.sqrt(c2), math.hypot(*got), left, wrong(*error((n, e, yaw), g)), by, sigma_m, turned))
     return out
 
 
@@ -288,6 +289,16 @@ def main():
         print("    wrong as registered: " + ", ".join(
             f"{by} stated {'over' if weak else '<='} 0.3 m {sum(r[3] for r in regs if (r[4], r[5] > 0.3) == (by, weak))}"
             f" of {sum(1 for r in regs if (r[4], r[5] > 0.3) == (by, weak))}" for by, weak in groups))
+        # How far each turned the estimate's heading, right against wrong: the graph's heading
+        # gate (`max_heading_marginal_sigmas`) rests on this telling them apart.
+        for by in sorted({r[4] for r in regs}):
+            turned = {v: [r[6] for r in regs if r[4] == by and r[3] == v] for v in (False, True)}
+            if turned[False] and turned[True]:
+                pairs = [(t > u) + 0.5 * (t == u) for t in turned[True] for u in turned[False]]
+                print(
+                    f"    heading turned by {by}: right median {q(turned[False], 0.5):.2f} deg, wrong {q(turned[True], 0.5):.2f} deg; "
+                    f"a wrong one further than a right one {sum(pairs) / len(pairs):.2f} of the time"
+                )
     print()
     print("the direct registration's accepted factors with stated sigma <= 0.3 m (all runs): their offset")
     print("from the truth fitted as a constant in the map frame plus one in the vehicle frame, m (standard error)")
