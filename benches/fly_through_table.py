@@ -103,10 +103,15 @@ def wrong(position_m, heading_deg):
     return position_m > 1.0 or heading_deg > 2.0
 
 
+def turn_deg(a, b):
+    """The absolute angle between two headings (rad), degrees."""
+    return abs(math.degrees(math.atan2(math.sin(a - b), math.cos(a - b))))
+
+
 def error(pose, g):
     """Position (m) and absolute heading (deg) error of (north, east, yaw) against the truth row `g`."""
     n, e, yaw = pose
-    return math.hypot(n - g[1], e - g[2]), abs(math.degrees(math.atan2(math.sin(yaw - g[3]), math.cos(yaw - g[3]))))
+    return math.hypot(n - g[1], e - g[2]), turn_deg(yaw, g[3])
 
 
 def factor_errors(d, method_dir):
@@ -168,8 +173,7 @@ def carving_error_removed(d, method_dir):
         carved, got = (cn - g[1], ce - g[2]), (n - g[1], e - g[2])
         c2 = carved[0] ** 2 + carved[1] ** 2
         left = (got[0] * carved[0] + got[1] * carved[1]) / c2 if c2 > 0.09 else None
-        turned = abs(math.degrees(math.atan2(math.sin(yaw - cyaw), math.cos(yaw - cyaw))))
-        out.append((math.sqrt(c2), math.hypot(*got), left, wrong(*error((n, e, yaw), g)), by, sigma_m, turned))
+        out.append((math.sqrt(c2), math.hypot(*got), left, wrong(*error((n, e, yaw), g)), by, sigma_m, turn_deg(yaw, cyaw)))
     return out
 
 
