@@ -176,7 +176,14 @@ def train(args, train_inputs, train_labels, augmentation, log, after_epoch=None)
             w = torch.from_numpy(1.0 + args.moved_weight * moved.astype(np.float32))
             if augmentation:
                 x, y, w = augment(x, y, w, rng, args.speckle_sigma)
-            loss = (F.cross_entropy(model.logits(x), y, reduction="none") * w).mean()
+            logits = model.logits(x)
+            loss = (F.cross_entropy(logits, y, reduction="none") * w).mean()
+            if args.boundary_weight > 0:
+                # The boundary loss: structure drawn where the label has none costs by how far
+                # it is from the label's structure, so a half-moved outline costs by the
+                # distance still to go, not by its few cells.
+                p = torch.softmax(logits, dim=1)[:, 1]
+                loss = loss + args.boundary_weight * (p * signed_distance(y, args.boundary_cells)).mean()
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -186,6 +193,21 @@ def train(args, train_inputs, train_labels, augmentation, log, after_epoch=None)
         if after_epoch:
             after_epoch(model)
     return model, time.time() - start
+
+
+def signed_distance(labels, cells):
+    """Chessboard distance of each cell to the label's structure, negative inside it, capped at
+    `cells` and scaled to [-1, 1]: repeated 3x3 dilations of the structure and of the open water."""
+    inside = labels.float()[:, None]
+
+    def distance(region):
+        d, grown = torch.zeros_like(region), region
+        for _ in range(cells):
+            d = d + (1.0 - grown)
+            grown = F.max_pool2d(grown, 3, stride=1, padding=1)
+        return d
+
+    return ((distance(inside) - distance(1.0 - inside)) / cells)[:, 0]
 
 
 def export(model, path):
@@ -229,6 +251,8 @@ def main():
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--speckle-sigma", type=float, default=0.3)
     ap.add_argument("--moved-weight", type=float, default=0.0, help="extra loss weight on cells where the label differs from the candidate")
+    ap.add_argument("--boundary-weight", type=float, default=0.0, help="weight of the boundary loss (structure drawn off the label's, by its distance)")
+    ap.add_argument("--boundary-cells", type=int, default=24, help="distance cap of the boundary loss, cells")
     ap.add_argument("--max-train", type=int, default=0, help="use at most this many training samples")
     ap.add_argument("--max-val", type=int, default=0, help="use at most this many validation samples")
     ap.add_argument("--ablation", action="store_true", help="also train without augmentation")
