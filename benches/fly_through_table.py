@@ -94,7 +94,9 @@ def registrations(d, method_dir):
             # time, north, east, yaw, carved north, east, yaw, overlap
             fields = [float(f[1])] + [float(v) for v in f[3:10]]
             in_graph = f[-1] == "true"
-            factor = [float(v) for v in f[14:17]] if in_graph and len(f) > 15 and f[14] else fields[1:4] if in_graph else None
+            factor = None
+            if in_graph:
+                factor = [float(v) for v in f[14:17]] if len(f) > 15 and f[14] else fields[1:4]
             yield fields, g, in_graph, f[10], (int(f[11]), float(f[12]), float(f[13])), factor
 
 
@@ -289,10 +291,11 @@ def main():
             f"after registration {q([r[1] for r in regs], 0.5):.2f} m; share left {q(left, 0.5) if left else float('nan'):.2f}"
         )
         # Wrong ones as registered (before pooling), by registration and against the pooling threshold.
-        groups = sorted({(r[4], r[5] > 0.3) for r in regs})
+        groups = {}
+        for r in regs:
+            groups.setdefault((r[4], r[5] > 0.3), []).append(r[3])
         print("    wrong as registered: " + ", ".join(
-            f"{by} stated {'over' if weak else '<='} 0.3 m {sum(r[3] for r in regs if (r[4], r[5] > 0.3) == (by, weak))}"
-            f" of {sum(1 for r in regs if (r[4], r[5] > 0.3) == (by, weak))}" for by, weak in groups))
+            f"{by} stated {'over' if weak else '<='} 0.3 m {sum(w)} of {len(w)}" for (by, weak), w in sorted(groups.items())))
         # How far each turned the estimate's heading, right against wrong: the graph's heading
         # gate (`max_heading_marginal_sigmas`) rests on this telling them apart.
         for by in sorted({r[4] for r in regs}):
