@@ -55,6 +55,15 @@ pub struct HeadingConfig {
     pub max_innovation_deg: f64,
     /// Smoothing of the accelerometer's specific force for the tilt, seconds.
     pub tilt_smoothing_s: f64,
+    /// The absolute heading is known once its source has been steady this long, seconds: the
+    /// AHRS without a yaw step, the magnetometer filter fusing (at least
+    /// [`MIN_MAGNETOMETER_SAMPLES`]). Until then dead reckoning does not start and no estimate
+    /// goes out.
+    pub settle_s: f64,
+    /// An ATTITUDE yaw change this far (degrees) beyond what its own yaw rate explains is EKF3
+    /// aligning or resetting its yaw, not a turn. In ArduSub SITL the first ATTITUDE samples
+    /// read yaw 0 for 80 ms, then 51 deg (the vehicle's heading) at once.
+    pub max_ahrs_step_deg: f64,
 }
 
 impl Default for HeadingConfig {
@@ -65,6 +74,8 @@ impl Default for HeadingConfig {
             time_constant_s: 20.0,
             max_innovation_deg: 30.0,
             tilt_smoothing_s: 1.0,
+            settle_s: 1.0,
+            max_ahrs_step_deg: 5.0,
         }
     }
 }
@@ -85,6 +96,10 @@ pub struct CompassStats {
     /// Restarts of the filter after readings stayed far off for a time constant (an AHRS yaw
     /// reset).
     pub restarts: u64,
+    /// ATTITUDE yaw steps that its yaw rate did not explain (EKF3 aligning or resetting its yaw).
+    pub ahrs_steps: u64,
+    /// Autopilot seconds from the first ATTITUDE sample to the first known heading.
+    pub known_after_s: Option<f64>,
     /// How far (degrees) the filtered magnetometer heading was from the AHRS yaw at the last
     /// fused sample (the heading dead-reckoned with only with `source = "magnetometer"`).
     pub offset_deg: f64,
@@ -97,12 +112,46 @@ pub struct CompassStats {
 pub struct Heading {
     /// What dead reckoning turns the DVL's velocities with: the rates integrated (an IMU's gyro
     /// where one streams fast enough, else ATTITUDE's yaw increments), started at the absolute
-    /// heading. Smooth from step to step; its slow drift is the graph's to take out.
+    /// heading when it was first known. Smooth from step to step; its slow drift is the graph's
+    /// to take out.
     pub dead_reckoning: f64,
     /// Against north, for the graph's heading factor: ATTITUDE's yaw, or with
-    /// `source = "magnetometer"` the integrated yaw held to the magnetometer.
-    pub absolute: f64,
+    /// `source = "magnetometer"` the integrated yaw held to the magnetometer. None while the
+    /// source is not known ([`HeadingStatus`]): the gyro alone carries the heading then.
+    pub absolute: Option<f64>,
 }
+
+/// Whether the absolute heading is known, and if not, what it waits for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HeadingStatus {
+    /// No ATTITUDE sample yet.
+    NoAttitude,
+    /// The AHRS's yaw stepped (EKF3 aligning or resetting its yaw) less than `settle_s` ago.
+    AhrsSettling,
+    /// The magnetometer waits for the site's declination (COMPASS_DEC or the configuration's).
+    NoDeclination,
+    /// The magnetometer filter has fused for less than `settle_s`: at the start, or after it
+    /// restarted.
+    MagnetometerSettling,
+    Known,
+}
+
+impl HeadingStatus {
+    /// For the pilot: what the heading waits for.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::NoAttitude => "no ATTITUDE from the autopilot yet",
+            Self::AhrsSettling => "the AHRS's yaw is settling (EKF3 aligning its yaw)",
+            Self::NoDeclination => "no magnetic declination yet (COMPASS_DEC or [slam.heading] declination_deg)",
+            Self::MagnetometerSettling => "the magnetometer heading is settling",
+            Self::Known => "heading known",
+        }
+    }
+}
+
+/// The magnetometer filter's heading is known only once it has averaged this many samples.
+pub const MIN_MAGNETOMETER_SAMPLES: u64 = 5;
 
 /// Which message a gyro sample came in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -167,6 +216,14 @@ impl Offset {
 /// calibrated gyro drifts by hundredths).
 const MAX_DRIFT: f64 = 0.2 * std::f64::consts::PI / 180.0;
 
+/// Whether an IMU message carries a gyro. A vehicle without a second IMU sends SCALED_IMU2 with
+/// its accelerometer and gyro all zero (the real tlog's); a gyro of exact zeros beside a real
+/// specific force is a perfect IMU at rest (ArduSub SITL's before arming), and dropping it let
+/// EKF3's yaw, pulled by our own estimates, stand in as 2 deg of turn while the vehicle sat still.
+fn is_filled(accel: [f64; 3], gyro: [f64; 3]) -> bool {
+    accel != [0.0; 3] || gyro != [0.0; 3]
+}
+
 /// Body FRD specific force (m/s^2) to roll and pitch: at rest it is (0, 0, -g) when level.
 fn tilt_of(f: [f64; 3]) -> Option<(f64, f64)> {
     let [x, y, z] = f;
@@ -186,8 +243,14 @@ pub struct CompassHeading {
     /// of the one before (the stream is fast enough to integrate), and its stream: one stream is
     /// integrated at a time, the other only stands in when it stops.
     last_gyro: Option<(f64, bool, GyroStream)>,
-    /// Dead reckoning's heading minus the integrated yaw, fixed when both first exist.
+    /// Dead reckoning's heading minus the integrated yaw, fixed when the heading is first known:
+    /// dead reckoning starts there.
     dead_reckoning_start: Option<f64>,
+    /// Since when the AHRS's yaw has had no step: its first sample or its last step.
+    ahrs_steady_since: Option<f64>,
+    /// The first ATTITUDE sample's boot time.
+    first_attitude_s: Option<f64>,
+    status: HeadingStatus,
     /// The smoothed specific force and its boot time.
     specific_force: Option<([f64; 3], f64)>,
     offset: Option<Offset>,
@@ -205,6 +268,9 @@ impl CompassHeading {
             integrated: None,
             last_gyro: None,
             dead_reckoning_start: None,
+            ahrs_steady_since: None,
+            first_attitude_s: None,
+            status: HeadingStatus::NoAttitude,
             specific_force: None,
             offset: None,
             disturbed_since: None,
@@ -241,21 +307,24 @@ impl CompassHeading {
     /// A RAW_IMU sample: its specific force, its gyro and its magnetometer, in that order.
     pub fn add_raw_imu(&mut self, m: &RawImuSample) {
         self.add_specific_force(m.time_boot_s, m.accel);
-        self.add_gyro(m.time_boot_s, m.gyro, GyroStream::RawImu);
+        if is_filled(m.accel, m.gyro) {
+            self.add_gyro(m.time_boot_s, m.gyro, GyroStream::RawImu);
+        }
         self.add_magnetometer(m.time_boot_s, m.field);
     }
 
     /// A SCALED_IMU2 sample (the second IMU): its specific force and its gyro.
     pub fn add_imu(&mut self, m: &ImuSample) {
         self.add_specific_force(m.time_boot_s, m.accel);
-        self.add_gyro(m.time_boot_s, m.gyro, GyroStream::ScaledImu2);
+        if is_filled(m.accel, m.gyro) {
+            self.add_gyro(m.time_boot_s, m.gyro, GyroStream::ScaledImu2);
+        }
     }
 
     /// Body FRD rates, rad/s: integrated about the vertical, tilted by the accelerometer's roll
     /// and pitch (the AHRS's without it).
     fn add_gyro(&mut self, time_boot_s: f64, gyro: [f64; 3], stream: GyroStream) {
-        // All three exactly zero: a vehicle that leaves the message's gyro unfilled.
-        if !(time_boot_s.is_finite() && gyro.iter().all(|v| v.is_finite())) || gyro == [0.0; 3] {
+        if !(time_boot_s.is_finite() && gyro.iter().all(|v| v.is_finite())) {
             return;
         }
         // Two IMUs' samples interleaved would integrate each one's bias by turns.
@@ -293,22 +362,49 @@ impl CompassHeading {
         })
     }
 
+    /// Whether the absolute heading is known at the last ATTITUDE sample.
+    pub fn status(&self) -> HeadingStatus {
+        self.status
+    }
+
     /// An ATTITUDE sample (`yaw_rate`: ATTITUDE's yawspeed); returns the heading to dead-reckon
-    /// with and the absolute one.
-    pub fn add_attitude(&mut self, time_boot_s: f64, roll: f64, pitch: f64, yaw: f64, yaw_rate: f64) -> Heading {
+    /// with and the absolute one, or None before the absolute heading was first known (there is
+    /// nothing to dead-reckon with yet).
+    pub fn add_attitude(
+        &mut self,
+        time_boot_s: f64,
+        roll: f64,
+        pitch: f64,
+        yaw: f64,
+        yaw_rate: f64,
+    ) -> Option<Heading> {
         if ![time_boot_s, roll, pitch, yaw, yaw_rate].iter().all(|v| v.is_finite()) {
             // Passed on as not finite, for dead reckoning to count and report.
-            return Heading { dead_reckoning: f64::NAN, absolute: f64::NAN };
+            return self.dead_reckoning_start.map(|_| Heading { dead_reckoning: f64::NAN, absolute: None });
         }
+        let previous = self.attitude.filter(|a| a.time_boot_s < time_boot_s);
+        // The yaw's change beyond what the mean yaw rate explains: a step is EKF3 (re)aligning
+        // its yaw, which neither dead reckoning nor the heading factors may take as a turn.
+        let explained = previous.map(|a| 0.5 * (a.yaw_rate + yaw_rate) * (time_boot_s - a.time_boot_s));
+        let stepped = previous
+            .zip(explained)
+            .is_some_and(|(a, e)| wrap_angle(yaw - a.yaw - e).abs() > self.config.max_ahrs_step_deg.to_radians());
+        if stepped {
+            self.stats.ahrs_steps += 1;
+        }
+        if stepped || self.ahrs_steady_since.is_none() {
+            self.ahrs_steady_since = Some(time_boot_s);
+        }
+        self.first_attitude_s.get_or_insert(time_boot_s);
         if !self.gyro_live(time_boot_s) {
-            let previous = self.attitude.filter(|a| a.time_boot_s < time_boot_s);
             self.integrated = Some(match (self.integrated, previous) {
                 (Some(i), Some(a)) => {
                     // Only the part of the increment after the integrated yaw's own time: a
                     // gyro sample inside the interval has carried it that far.
                     let share = ((time_boot_s - i.time_boot_s) / (time_boot_s - a.time_boot_s)).clamp(0.0, 1.0);
+                    let increment = if stepped { explained.unwrap_or(0.0) } else { wrap_angle(yaw - a.yaw) };
                     Integrated {
-                        yaw: wrap_angle(i.yaw + share * wrap_angle(yaw - a.yaw)),
+                        yaw: wrap_angle(i.yaw + share * increment),
                         time_boot_s: time_boot_s.max(i.time_boot_s),
                         rate: yaw_rate,
                     }
@@ -318,21 +414,40 @@ impl CompassHeading {
             });
         }
         self.attitude = Some(Attitude { time_boot_s, roll, pitch, yaw, yaw_rate });
-        let absolute = match (self.config.source, self.offset, self.integrated) {
-            (HeadingSource::Magnetometer, Some(o), Some(i)) => {
-                wrap_angle(i.at(time_boot_s) + o.at(time_boot_s, self.config.time_constant_s))
+        self.status = self.status_at(time_boot_s);
+        let absolute = match (self.status, self.config.source, self.offset, self.integrated) {
+            (HeadingStatus::Known, HeadingSource::Magnetometer, Some(o), Some(i)) => {
+                Some(wrap_angle(i.at(time_boot_s) + o.at(time_boot_s, self.config.time_constant_s)))
             }
-            _ => yaw,
+            (HeadingStatus::Known, HeadingSource::Ahrs, ..) => Some(yaw),
+            _ => None,
         };
-        let dead_reckoning = match self.integrated {
-            Some(i) => {
-                let integrated = i.at(time_boot_s);
-                let start = *self.dead_reckoning_start.get_or_insert(wrap_angle(absolute - integrated));
-                wrap_angle(integrated + start)
+        let integrated = self.integrated.map_or(yaw, |i| i.at(time_boot_s));
+        let start = match (self.dead_reckoning_start, absolute) {
+            (Some(start), _) => start,
+            (None, Some(absolute)) => {
+                self.stats.known_after_s = self.first_attitude_s.map(|f| time_boot_s - f);
+                *self.dead_reckoning_start.insert(wrap_angle(absolute - integrated))
             }
-            None => absolute,
+            (None, None) => return None,
         };
-        Heading { dead_reckoning, absolute }
+        Some(Heading { dead_reckoning: wrap_angle(integrated + start), absolute })
+    }
+
+    fn status_at(&self, time_boot_s: f64) -> HeadingStatus {
+        let settled = |since: f64| time_boot_s - since >= self.config.settle_s;
+        match self.config.source {
+            HeadingSource::Ahrs => match self.ahrs_steady_since {
+                None => HeadingStatus::NoAttitude,
+                Some(since) if settled(since) => HeadingStatus::Known,
+                Some(_) => HeadingStatus::AhrsSettling,
+            },
+            HeadingSource::Magnetometer => match self.offset {
+                _ if self.declination().is_none() => HeadingStatus::NoDeclination,
+                Some(o) if o.fused >= MIN_MAGNETOMETER_SAMPLES && settled(o.since) => HeadingStatus::Known,
+                _ => HeadingStatus::MagnetometerSettling,
+            },
+        }
     }
 
     /// A RAW_IMU magnetometer sample (body FRD, any unit) at `time_boot_s`.
@@ -454,7 +569,10 @@ mod tests {
         for i in 0..4000 {
             let t = i as f64 * 0.05;
             let ahrs = truth(t) + ahrs_error(t);
-            let yaw = c.add_attitude(t, roll, pitch, wrap_angle(ahrs), rate + 0.5f64.to_radians()).absolute;
+            let yaw =
+                c.add_attitude(t, roll, pitch, wrap_angle(ahrs), rate + 0.5f64.to_radians()).and_then(|h| h.absolute);
+            // Known once the filter has fused for the settling second, not before.
+            assert_eq!(yaw.is_some(), t >= 1.0, "{t}");
             if i % 2 == 0 {
                 // Magnetometer noise of about 2 deg, deterministic.
                 let noise = 2f64.to_radians() * ((i as f64 * 0.7).sin());
@@ -465,6 +583,7 @@ mod tests {
                     field: reading(roll, pitch, truth(t) - declination + noise),
                 });
             }
+            let Some(yaw) = yaw else { continue };
             let error = wrap_angle(yaw - truth(t)).abs();
             if i > 10 {
                 worst = worst.max(error);
@@ -491,22 +610,60 @@ mod tests {
         let mut c = CompassHeading::new(HeadingConfig {
             source: HeadingSource::Magnetometer,
             declination_deg: Some(0.0),
+            settle_s: 0.0,
             ..Default::default()
         });
-        c.add_attitude(0.0, 0.0, 0.0, 0.2, 0.0);
-        c.add_magnetometer(0.0, reading(0.0, 0.0, 0.3));
-        // The AHRS turns by 0.5 rad with a yaw rate that says nothing (zero); the offset of 0.1 stays.
-        c.add_attitude(0.1, 0.0, 0.0, 0.45, 0.0);
-        let yaw = c.add_attitude(0.2, 0.0, 0.0, 0.7, 0.0).absolute;
-        assert!((yaw - 0.8).abs() < 1e-9, "{yaw}");
-        // RAW_IMU's gyro left at zero is no gyro.
+        for i in 0..MIN_MAGNETOMETER_SAMPLES {
+            let t = i as f64 * 0.01;
+            c.add_attitude(t, 0.0, 0.0, 0.2, 0.0);
+            c.add_magnetometer(t, reading(0.0, 0.0, 0.3));
+        }
+        // The AHRS turns by 0.1 rad with a yaw rate that says nothing (zero); the offset of 0.1 stays.
+        c.add_attitude(0.1, 0.0, 0.0, 0.25, 0.0);
+        let yaw = c.add_attitude(0.2, 0.0, 0.0, 0.3, 0.0).and_then(|h| h.absolute).unwrap();
+        assert!((yaw - 0.4).abs() < 1e-9, "{yaw}");
+        // An IMU message left at zero is no gyro.
         c.add_raw_imu(&RawImuSample {
             time_boot_s: 0.25,
-            accel: [0.0, 0.0, -9.8],
+            accel: [0.0; 3],
             gyro: [0.0; 3],
-            field: reading(0.0, 0.0, 0.8),
+            field: reading(0.0, 0.0, 0.4),
         });
-        assert!((c.add_attitude(0.3, 0.0, 0.0, 0.9, 0.0).absolute - 1.0).abs() < 1e-3, "{:?}", c.stats);
+        let yaw = c.add_attitude(0.3, 0.0, 0.0, 0.35, 0.0).and_then(|h| h.absolute).unwrap();
+        assert!((yaw - 0.45).abs() < 1e-3, "{:?}", c.stats);
+    }
+
+    /// ArduSub SITL's first ATTITUDE samples: yaw 0 for 80 ms, then the vehicle's 51 deg at once
+    /// (EKF3 aligning its yaw). No heading until the AHRS has been steady for the settling time,
+    /// and the step is no turn: dead reckoning starts at 51 deg and stays there.
+    #[test]
+    fn an_ahrs_aligning_its_yaw_is_no_turn_and_no_heading_until_it_settles() {
+        let mut c = CompassHeading::new(HeadingConfig::default());
+        let home = 51f64.to_radians();
+        let level = [0.0, 0.0, -9.80665];
+        for i in 0..100 {
+            let t = 1.765 + i as f64 * 0.04;
+            let yaw = if i < 3 { 0.0 } else { home };
+            if i % 2 == 1 {
+                c.add_imu(&ImuSample { time_boot_s: t - 0.02, accel: level, gyro: [0.0, 0.0, 1e-4] });
+            }
+            let h = c.add_attitude(t, 0.0003, 0.0002, yaw, 0.0);
+            let settled = t - (1.765 + 3.0 * 0.04) >= 1.0 - 1e-9;
+            assert_eq!(h.is_some(), settled, "{t}: {h:?} {:?}", c.status());
+            if let Some(h) = h {
+                assert!(wrap_angle(h.dead_reckoning - home).abs() < 0.1f64.to_radians(), "{h:?}");
+                assert_eq!(h.absolute, Some(home));
+            }
+        }
+        assert_eq!(c.stats.ahrs_steps, 1);
+        assert_eq!(c.status(), HeadingStatus::Known);
+        assert!((c.stats.known_after_s.unwrap() - 1.12).abs() < 1e-9, "{:?}", c.stats);
+        // A later step (a yaw reset) takes the absolute heading away for the settling time; dead
+        // reckoning goes on with the gyro.
+        let t = 1.765 + 100.0 * 0.04;
+        let h = c.add_attitude(t, 0.0, 0.0, home + 0.3, 0.0).unwrap();
+        assert_eq!((h.absolute, c.status()), (None, HeadingStatus::AhrsSettling));
+        assert!(wrap_angle(h.dead_reckoning - home).abs() < 0.1f64.to_radians(), "{h:?}");
     }
 
     /// The specific force a level-ish vehicle at rest measures: gravity's reaction, body FRD.
@@ -534,13 +691,13 @@ mod tests {
             let config =
                 HeadingConfig { source: HeadingSource::Magnetometer, declination_deg: Some(0.0), ..Default::default() };
             let mut c = CompassHeading::new(config);
-            let mut yaw = 0.0;
+            let mut yaw = 0.0f64;
             for i in 0..400 {
                 let t = i as f64 * 0.1;
                 if with_imu {
                     c.add_specific_force(t, specific_force(0.0, 0.0));
                 }
-                yaw = c.add_attitude(t, 0.0, -1f64.to_radians(), 0.8, 0.0).absolute;
+                yaw = c.add_attitude(t, 0.0, -1f64.to_radians(), 0.8, 0.0).and_then(|h| h.absolute).unwrap_or(f64::NAN);
                 c.add_magnetometer(t, field(0.8));
             }
             (yaw, c.stats)
@@ -552,32 +709,46 @@ mod tests {
     }
 
     #[test]
-    fn without_a_declination_nothing_changes_until_the_autopilot_gives_one() {
-        let mut c = CompassHeading::new(HeadingConfig { source: HeadingSource::Magnetometer, ..Default::default() });
-        c.add_attitude(1.0, 0.0, 0.0, 0.3, 0.0);
+    fn without_a_declination_the_heading_is_not_known_until_the_autopilot_gives_one() {
+        let config = HeadingConfig { source: HeadingSource::Magnetometer, settle_s: 0.0, ..Default::default() };
+        let mut c = CompassHeading::new(config);
+        assert_eq!(c.add_attitude(1.0, 0.0, 0.0, 0.3, 0.0), None);
         c.add_magnetometer(1.0, reading(0.0, 0.0, 0.0));
-        assert_eq!(c.add_attitude(1.1, 0.0, 0.0, 0.3, 0.0).absolute, 0.3);
-        assert_eq!(c.stats.without_declination, 1);
+        assert_eq!(c.add_attitude(1.1, 0.0, 0.0, 0.3, 0.0), None);
+        assert_eq!((c.stats.without_declination, c.status()), (1, HeadingStatus::NoDeclination));
         c.set_autopilot_declination(0.1);
-        c.add_magnetometer(1.1, reading(0.0, 0.0, 0.0));
-        assert!((c.add_attitude(1.2, 0.0, 0.0, 0.3, 0.0).absolute - 0.1).abs() < 1e-9);
+        // Known once the filter has averaged its first samples.
+        for i in 0..MIN_MAGNETOMETER_SAMPLES {
+            let t = 1.1 + i as f64 * 0.01;
+            c.add_magnetometer(t, reading(0.0, 0.0, 0.0));
+            let known = c.add_attitude(t + 0.005, 0.0, 0.0, 0.3, 0.0).is_some();
+            assert_eq!(known, i + 1 >= MIN_MAGNETOMETER_SAMPLES, "{i} {:?}", c.status());
+        }
+        let h = c.add_attitude(1.2, 0.0, 0.0, 0.3, 0.0).unwrap();
+        assert!((h.absolute.unwrap() - 0.1).abs() < 1e-9 && (h.dead_reckoning - 0.1).abs() < 1e-9, "{h:?}");
         // A reading 90 deg off (a disturbance) is skipped; one without an attitude near it too.
         c.add_magnetometer(1.2, reading(0.0, 0.0, 1.6));
         c.add_magnetometer(5.0, reading(0.0, 0.0, 0.0));
-        assert_eq!((c.stats.disturbed, c.stats.without_attitude, c.stats.fused), (1, 1, 1));
-        // Far off for a whole time constant (the AHRS's yaw was reset): the filter starts again.
+        assert_eq!((c.stats.disturbed, c.stats.without_attitude, c.stats.fused), (1, 1, MIN_MAGNETOMETER_SAMPLES));
+        // Far off for a whole time constant (the AHRS's yaw was reset): the filter starts again,
+        // and until it has settled the absolute heading is not known; dead reckoning goes on.
+        let mut unknown = 0;
         for i in 0..=210 {
             let t = 10.0 + i as f64 * 0.1;
-            c.add_attitude(t, 0.0, 0.0, 0.3, 0.0);
+            let h = c.add_attitude(t, 0.0, 0.0, 0.3, 0.0).unwrap();
+            assert!((h.dead_reckoning - 0.1).abs() < 1e-9, "{h:?}");
+            unknown += h.absolute.is_none() as usize;
             c.add_magnetometer(t, reading(0.0, 0.0, 1.6));
         }
-        assert_eq!(c.stats.restarts, 1, "{:?}", c.stats);
-        assert!((c.add_attitude(31.1, 0.0, 0.0, 0.3, 0.0).absolute - 1.7).abs() < 1e-6, "{:?}", c.stats);
+        assert_eq!((c.stats.restarts, unknown), (1, MIN_MAGNETOMETER_SAMPLES as usize), "{:?}", c.stats);
+        let h = c.add_attitude(31.1, 0.0, 0.0, 0.3, 0.0).unwrap();
+        assert!((h.absolute.unwrap() - 1.7).abs() < 1e-6, "{:?}", c.stats);
         // The AHRS source ignores the magnetometer.
-        let mut a = CompassHeading::new(HeadingConfig { declination_deg: Some(0.0), ..Default::default() });
+        let mut a =
+            CompassHeading::new(HeadingConfig { declination_deg: Some(0.0), settle_s: 0.0, ..Default::default() });
         a.add_attitude(1.0, 0.0, 0.0, 0.3, 0.0);
         a.add_magnetometer(1.0, reading(0.0, 0.0, 0.0));
-        assert_eq!(a.add_attitude(1.1, 0.0, 0.0, 0.3, 0.0).absolute, 0.3);
+        assert_eq!(a.add_attitude(1.1, 0.0, 0.0, 0.3, 0.0).and_then(|h| h.absolute), Some(0.3));
     }
 
     #[test]
@@ -587,13 +758,13 @@ mod tests {
         // gyro; the absolute heading stays the AHRS's. From 30 s RAW_IMU streams too, its gyro
         // 0.1 deg/s off: one stream is integrated at a time, so it stands in only once
         // SCALED_IMU2 stops (at 45 s).
-        let mut c = CompassHeading::new(HeadingConfig::default());
+        let mut c = CompassHeading::new(HeadingConfig { settle_s: 0.0, ..Default::default() });
         let rate = 1f64.to_radians();
         let truth = |t: f64| 0.4 + rate * t;
         let ahrs_error = |t: f64| 1.5f64.to_radians() * (t / 60.0).min(1.0);
         let level = [0.0, 0.0, -9.80665];
-        let mut last = c.add_attitude(0.0, 0.0, 0.0, truth(0.0), rate);
-        assert_eq!(last.dead_reckoning, last.absolute);
+        let mut last = c.add_attitude(0.0, 0.0, 0.0, truth(0.0), rate).unwrap();
+        assert_eq!(Some(last.dead_reckoning), last.absolute);
         for i in 1..=1200 {
             let t = i as f64 * 0.05;
             if t > 30.0 {
@@ -603,8 +774,8 @@ mod tests {
             if t <= 45.0 {
                 c.add_imu(&ImuSample { time_boot_s: t, accel: level, gyro: [0.0, 0.0, rate] });
             }
-            last = c.add_attitude(t, 0.0, 0.0, wrap_angle(truth(t) + ahrs_error(t)), rate);
-            assert!((last.absolute - wrap_angle(truth(t) + ahrs_error(t))).abs() < 1e-12);
+            last = c.add_attitude(t, 0.0, 0.0, wrap_angle(truth(t) + ahrs_error(t)), rate).unwrap();
+            assert!((last.absolute.unwrap() - wrap_angle(truth(t) + ahrs_error(t))).abs() < 1e-12);
             if t <= 45.0 {
                 assert!(wrap_angle(last.dead_reckoning - truth(t)).abs() < 1e-9, "{t}: {last:?}");
             }

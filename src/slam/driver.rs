@@ -23,6 +23,10 @@ use std::collections::{BTreeMap, HashSet};
 /// the between factor then carries the translation alone.
 const UNINFORMATIVE_YAW_SIGMA: f64 = 1.0;
 
+/// Longest a keyframe takes the compass heading from a sample this far away (seconds): ATTITUDE
+/// comes at 10-25 Hz, and a longer gap is the compass not being known.
+const MAX_COMPASS_HOLD_S: f64 = 1.0;
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct KeyframeConfig {
@@ -376,8 +380,10 @@ impl Slam {
 
     pub fn add_attitude(&mut self, t: f64, heading: Heading, yaw_rate: f64) {
         self.dead_reckoning.add_attitude(t, heading.dead_reckoning, yaw_rate);
-        if heading.absolute.is_finite() && self.compass.last().is_none_or(|c| t > c.0) {
-            self.compass.push((t, heading.absolute));
+        if let Some(absolute) = heading.absolute.filter(|a| a.is_finite())
+            && self.compass.last().is_none_or(|c| t > c.0)
+        {
+            self.compass.push((t, absolute));
             // A few seconds: keyframes are made from the latest ping.
             if self.compass.len() > 512 {
                 self.compass.drain(..256);
@@ -385,13 +391,16 @@ impl Slam {
         }
     }
 
-    /// The absolute heading at `t`, interpolated (or held at the ends).
+    /// The absolute heading at `t`, interpolated, or held at the ends for up to
+    /// [`MAX_COMPASS_HOLD_S`]: none where the compass was not known (a magnetometer filter
+    /// restarting, an AHRS realigning its yaw).
     fn compass_at(&self, t: f64) -> Option<f64> {
         let i = self.compass.partition_point(|c| c.0 < t);
+        let near = |c: &(f64, f64)| (c.0 - t).abs() <= MAX_COMPASS_HOLD_S;
         let (a, b) = match (i.checked_sub(1).map(|j| self.compass[j]), self.compass.get(i)) {
-            (Some(a), Some(b)) => (a, b),
-            (Some(a), None) => return Some(a.1),
-            (None, b) => return b.map(|b| b.1),
+            (Some(a), Some(b)) if b.0 - a.0 <= 2.0 * MAX_COMPASS_HOLD_S => (a, b),
+            (Some(a), b) => return [Some(a), b.copied()].into_iter().flatten().find(near).map(|c| c.1),
+            (None, b) => return b.filter(|c| near(c)).map(|b| b.1),
         };
         let u = (t - a.0) / (b.0 - a.0);
         Some(wrap_angle(a.1 + u * wrap_angle(b.1 - a.1)))
@@ -511,8 +520,9 @@ impl Slam {
             self.add_gyro_factor(k);
         }
         if n.heading_sigma_deg > 0.0 {
-            let measured = self.compass_at(self.keyframes[k].time).unwrap_or(dr.yaw);
-            self.add_heading_factor(k, measured);
+            if let Some(measured) = self.compass_at(self.keyframes[k].time) {
+                self.add_heading_factor(k, measured);
+            }
         }
     }
 

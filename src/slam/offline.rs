@@ -6,7 +6,7 @@
 //! their start time, each put on that clock by their quickest recent arrival (less, for pings,
 //! the two-way travel to the set range and the transfer at 100 Mbit/s).
 
-use super::compass::{CompassHeading, CompassStats, HeadingSource};
+use super::compass::{CompassHeading, CompassStats, HeadingStatus};
 use super::driver::{InitialFix, Slam, SlamConfig, StageClock};
 use crate::autopilot::TelemetrySample;
 use crate::autopilot::intake::{AutopilotClock, MavlinkFramer, param_name, sample_of};
@@ -312,8 +312,12 @@ impl Feeder {
                         Some(TelemetrySample::Dvl(_)) if link == LinkEvent::Late => self.dvl_late += 1,
                         Some(TelemetrySample::Attitude(a)) => {
                             let t = self.clock.observe(a.time_boot_s, arrival);
-                            let heading = self.compass.add_attitude(a.time_boot_s, a.roll, a.pitch, a.yaw, a.yaw_rate);
-                            self.slam.add_attitude(t, heading, a.yaw_rate)
+                            // Dead reckoning starts once the heading is known.
+                            if let Some(heading) =
+                                self.compass.add_attitude(a.time_boot_s, a.roll, a.pitch, a.yaw, a.yaw_rate)
+                            {
+                                self.slam.add_attitude(t, heading, a.yaw_rate)
+                            }
                         }
                         Some(TelemetrySample::RawImu(m)) => self.compass.add_raw_imu(&m),
                         Some(TelemetrySample::Imu(m)) => self.compass.add_imu(&m),
@@ -483,11 +487,19 @@ impl Feeder {
             ));
         }
         let c = self.compass.stats;
-        if self.slam.config().heading.source == HeadingSource::Magnetometer && c.fused == 0 {
-            warnings.push(format!(
-                "the heading was to follow the magnetometer, but none of {} RAW_IMU samples could be used ({} without a declination, {} without an attitude near them): dead reckoning used the AHRS yaw",
-                c.magnetometer_samples, c.without_declination, c.without_attitude
-            ));
+        if c.known_after_s.is_none() {
+            let why = match self.compass.status() {
+                HeadingStatus::NoDeclination | HeadingStatus::MagnetometerSettling => format!(
+                    "{} ({} RAW_IMU samples: {} fused, {} without a declination, {} without an attitude near them)",
+                    self.compass.status().describe(),
+                    c.magnetometer_samples,
+                    c.fused,
+                    c.without_declination,
+                    c.without_attitude
+                ),
+                status => status.describe().to_string(),
+            };
+            warnings.push(format!("the heading was never known, so nothing was dead-reckoned: {why}"));
         }
         // The last keyframe's outcome has no next keyframe to enter at: counted, not used.
         let mut outcomes = self.overhead_outcomes;
