@@ -4,6 +4,7 @@
 
 mod common;
 
+use oislam::geometry::Point2;
 use oislam::record::{RecordWriter, Stream};
 use oislam::sim::mission::SIM_EPOCH_UNIX_NS;
 use oislam::sim::{MissionConfig, builtin_world, run_mission};
@@ -136,4 +137,114 @@ fn a_replay_of_someone_elses_tlog_says_its_stream_rates_once_and_asks_for_nothin
     assert!(rates[0].contains("ATTITUDE 19.9 Hz") || rates[0].contains("ATTITUDE 20.0 Hz"), "{}", rates[0]);
     assert!(notices.lines().count() <= 10, "{notices}");
     std::fs::remove_dir_all(&out).ok();
+}
+
+/// Rows of a CSV file with a header, as numbers by column name.
+fn csv_columns(path: &Path) -> std::collections::HashMap<String, Vec<f64>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let names: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+    let mut columns: std::collections::HashMap<String, Vec<f64>> = names.iter().map(|n| (n.clone(), vec![])).collect();
+    for line in lines {
+        for (name, v) in names.iter().zip(line.split(',')) {
+            columns.get_mut(name).unwrap().push(v.parse().unwrap_or(f64::NAN));
+        }
+    }
+    columns
+}
+
+/// `y` at `x` on the polyline (`xs` increasing), held at the ends.
+fn interpolate(xs: &[f64], ys: &[f64], x: f64) -> f64 {
+    let i = xs.partition_point(|&v| v < x).clamp(1, xs.len() - 1);
+    let u = ((x - xs[i - 1]) / (xs[i] - xs[i - 1])).clamp(0.0, 1.0);
+    ys[i - 1] + u * (ys[i] - ys[i - 1])
+}
+
+fn wrap(a: f64) -> f64 {
+    a.sin().atan2(a.cos())
+}
+
+/// The SITL run whose heading started 47 deg off (shared/data/sitl-runs/heading-at-start): the
+/// companion's own recording replayed with its configuration. EKF3's first ATTITUDE samples read
+/// yaw 0, then the home heading at once; SITL's gyro reads exact zeros until arming. The first
+/// estimate must come with the heading known (51 deg, the vehicle at rest), and every estimate's
+/// stated sigmas must cover its error against SITL's truth (the follower's track, whose clock is
+/// fitted to the companion's on the estimates both hold).
+#[test]
+fn the_sitl_run_that_started_47_deg_off_starts_on_the_true_heading_when_replayed() {
+    let Some(xz) = common::shared_data("sitl-runs/heading-at-start/companion-first-48s.oisrec.xz") else { return };
+    let Some(hil) = common::hil_binary() else { return };
+    let data = xz.parent().unwrap();
+    let dir = common::scratch_dir("heading-at-start");
+    let Ok(unpacked) = Command::new("xz").arg("-dc").arg(&xz).output() else {
+        eprintln!("SKIPPED: no xz to unpack {}", xz.display());
+        return;
+    };
+    assert!(unpacked.status.success());
+    std::fs::write(dir.join("rec.oisrec"), unpacked.stdout).unwrap();
+    // The map files its configuration names, as the run's own command wrote them.
+    let home = Command::new(&hil)
+        .current_dir(&dir)
+        .args(["sitl-home", "--world", "val-marina", "--trajectory", "fly-through-lr", "--companion-config"])
+        .arg("written.toml")
+        .output()
+        .unwrap();
+    assert!(home.status.success());
+    std::fs::copy(data.join("sitl-companion.toml"), dir.join("companion.toml")).unwrap();
+    let r = |p: &str| dir.join(p).display().to_string();
+    oislam(&["replay", &r("rec.oisrec"), "--config", &r("companion.toml"), "--out", &r("out")]);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("out/report.json")).unwrap()).unwrap();
+    let known_after = report["compass"]["known_after_s"].as_f64();
+    assert!(known_after.is_some_and(|k| (0.9..2.0).contains(&k)), "{:#}", report["compass"]);
+    assert_eq!(report["compass"]["ahrs_steps"].as_u64(), Some(7), "{:#}", report["compass"]);
+    let ours = csv_columns(&dir.join("out/estimates.csv"));
+    let t: Vec<f64> = ours["time_usec"].iter().map(|u| u * 1e-6).collect();
+    // At rest at the home heading until SITL arms it (its gyro wakes at 5.68 s of boot).
+    let home_yaw = 51f64.to_radians();
+    let at_rest = t.iter().take_while(|&&t| t < 5.5).count();
+    assert!(at_rest > 20, "{at_rest} estimates before arming");
+    for i in 0..at_rest {
+        let error = wrap(ours["yaw"][i] - home_yaw).to_degrees();
+        assert!(error.abs() <= 2.0, "estimate {i} at {:.2} s: yaw {error:+.2} deg off", t[i]);
+    }
+    // The follower's track: SITL's truth twice a second, and the live run's estimates as they
+    // arrived. Its clock offset: where the live estimates (sent) best match the track's (received).
+    let live = csv_columns(&data.join("live-estimates.csv"));
+    let live_t: Vec<f64> = live["time_usec"].iter().map(|u| u * 1e-6).collect();
+    let track = csv_columns(&data.join("follow.track.csv"));
+    let received: Vec<(f64, f64)> =
+        track["t"].iter().zip(&track["yaw"]).filter(|(_, y)| y.is_finite()).map(|(&t, &y)| (t, y)).collect();
+    let mismatch = |offset: f64| {
+        let near: Vec<_> = received.iter().filter(|(t, _)| (live_t[0]..60.0).contains(&(t + offset))).collect();
+        near.iter().map(|(t, y)| wrap(interpolate(&live_t, &live["yaw"], t + offset) - y).abs()).sum::<f64>()
+            / near.len() as f64
+    };
+    let offset = (-500..500).map(|k| k as f64 * 0.01).min_by(|a, b| mismatch(*a).total_cmp(&mismatch(*b))).unwrap();
+    assert!((1.0..1.6).contains(&offset), "follower clock offset {offset} s");
+    let true_yaw: Vec<f64> = {
+        let mut unwrapped = track["true_yaw"].clone();
+        for i in 1..unwrapped.len() {
+            unwrapped[i] = unwrapped[i - 1] + wrap(unwrapped[i] - unwrapped[i - 1]);
+        }
+        unwrapped
+    };
+    let (mut within, mut worst) = (0, 0.0f64);
+    for i in 0..t.len() {
+        let at = t[i] - offset;
+        // The estimate is of the DVL's position (VISO_POS_X -0.1 m).
+        let lever = Point2::new(-0.1, 0.0).rotate(interpolate(&track["t"], &true_yaw, at));
+        let errors = [
+            ours["north"][i] - interpolate(&track["t"], &track["true_north"], at) - lever.x,
+            ours["east"][i] - interpolate(&track["t"], &track["true_east"], at) - lever.y,
+            wrap(ours["yaw"][i] - interpolate(&track["t"], &true_yaw, at)),
+        ];
+        let sigmas = [ours["var_north"][i].sqrt(), ours["var_east"][i].sqrt(), ours["var_yaw"][i].sqrt()];
+        within += errors.iter().zip(sigmas).all(|(e, s)| e.abs() <= 3.0 * s) as usize;
+        worst = worst.max(errors[2].abs().to_degrees());
+    }
+    let share = within as f64 / t.len() as f64;
+    eprintln!("{} estimates, {:.1} % within 3 sigma, yaw at most {worst:.2} deg off", t.len(), 100.0 * share);
+    // The rest lie in the arming jolt, where the 2 Hz truth cannot follow a 56 deg/s twitch.
+    assert!(share >= 0.97 && worst < 5.0, "{:.1} % within 3 sigma, worst yaw {worst:.2} deg", 100.0 * share);
 }

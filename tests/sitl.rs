@@ -179,6 +179,20 @@ fn ardusub_sitl_flies_the_route_on_oislam() {
     let (ekf, armed) = (r["ekf_external_nav_s"].as_f64(), r["armed_s"].as_f64());
     assert!(ekf.zip(armed).is_some_and(|(e, a)| e <= a), "never armed after EKF3 took the estimates: {r:#}");
     assert_eq!(r["failures"].as_array().map(Vec::len), Some(0), "not flown as planned: {r:#}");
+    // The first estimate's heading is SITL's (within 2 deg), and what every estimate states covers
+    // its error (99 % within 3 sigmas in north, east and yaw): both in `failures` too, spelt out
+    // here. Before the heading waited for the magnetometer to settle, the first estimate was
+    // 47 deg off while stating 0.9 deg (shared/data/sitl-runs/heading-at-start).
+    let first = r["first_estimate_yaw_error_deg"].as_f64();
+    assert!(first.is_some_and(|e| e.abs() <= 2.0), "first estimate's yaw {first:?} deg off: {r:#}");
+    let (consistent, stated) = (r["consistent_share"].as_f64().unwrap(), r["estimates_with_covariance"].as_u64());
+    eprintln!(
+        "first yaw {:+.2} deg, at most {:.2} deg in the first 60 s; {:.2} % of {stated:?} within 3 sigma",
+        first.unwrap_or(f64::NAN),
+        r["early_yaw_error_max_deg"].as_f64().unwrap_or(f64::NAN),
+        100.0 * consistent
+    );
+    assert!(stated.is_some_and(|n| n > 500) && consistent >= 0.99, "stated sigmas do not cover the errors: {r:#}");
     // The reference run flies on SITL's own pose: it must fly too, and EKF3's lane switches in
     // it are SITL's. oislam's run may add at most one (it had 1 and 0 against 0 and 0).
     assert!(reference["armed_s"].as_f64().is_some(), "the reference run never armed: {reference:#}");

@@ -53,6 +53,37 @@ pub struct ReceivedEstimate {
     pub reset_counter: u8,
     /// Horizontal position sigma the companion stated, sqrt(var north + var east); NaN if none.
     pub position_sigma_m: f64,
+    /// The stated sigmas of north, east and yaw on their own; NaN if none.
+    pub north_sigma_m: f64,
+    pub east_sigma_m: f64,
+    pub yaw_sigma_rad: f64,
+}
+
+impl ReceivedEstimate {
+    /// North, east and yaw each within 3 of their stated sigmas of the truth.
+    pub fn is_consistent(&self) -> bool {
+        let yaw_error = (self.yaw - self.true_yaw).sin().atan2((self.yaw - self.true_yaw).cos());
+        [(self.north - self.true_north, self.north_sigma_m), (self.east - self.true_east, self.east_sigma_m)]
+            .into_iter()
+            .chain([(yaw_error, self.yaw_sigma_rad)])
+            .all(|(e, s)| e.abs() <= 3.0 * s)
+    }
+}
+
+/// What an estimate's covariance (x, y, z, roll, pitch, yaw, upper triangle by rows) states.
+#[derive(Debug, Clone, Copy)]
+struct StatedSigmas {
+    position_m: f64,
+    north_m: f64,
+    east_m: f64,
+    yaw_rad: f64,
+}
+
+impl StatedSigmas {
+    fn of(covariance: &[f32; 21]) -> Self {
+        let [n, e, yaw] = [0, 6, 20].map(|i| covariance[i] as f64);
+        Self { position_m: (n + e).sqrt(), north_m: n.sqrt(), east_m: e.sqrt(), yaw_rad: yaw.sqrt() }
+    }
 }
 
 /// What EKF3 would have said about the companion's messages.
@@ -358,13 +389,12 @@ impl AutopilotEmulator {
             }
             mav::MavMessage::VISION_POSITION_ESTIMATE(v) => {
                 self.checks.vision_position_estimates += 1;
-                let cov = ((v.covariance[0] + v.covariance[6]) as f64).sqrt();
                 self.take_estimate(
                     accepted_sender,
                     v.usec,
                     [v.x, v.y, v.z, v.yaw],
                     v.reset_counter,
-                    cov,
+                    StatedSigmas::of(&v.covariance),
                     wall_s,
                     sim_t,
                     truth,
@@ -380,13 +410,12 @@ impl AutopilotEmulator {
                 }
                 let [w, x, y, z] = o.q;
                 let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
-                let cov = ((o.pose_covariance[0] + o.pose_covariance[6]) as f64).sqrt();
                 self.take_estimate(
                     accepted_sender,
                     o.time_usec,
                     [o.x, o.y, o.z, yaw],
                     o.reset_counter,
-                    cov,
+                    StatedSigmas::of(&o.pose_covariance),
                     wall_s,
                     sim_t,
                     truth,
@@ -403,7 +432,7 @@ impl AutopilotEmulator {
         usec: u64,
         xyzyaw: [f32; 4],
         reset_counter: u8,
-        position_sigma_m: f64,
+        sigmas: StatedSigmas,
         wall_s: f64,
         sim_t: f64,
         truth: &VehicleState,
@@ -447,7 +476,10 @@ impl AutopilotEmulator {
             true_east: te,
             true_yaw: tyaw,
             reset_counter,
-            position_sigma_m,
+            position_sigma_m: sigmas.position_m,
+            north_sigma_m: sigmas.north_m,
+            east_sigma_m: sigmas.east_m,
+            yaw_sigma_rad: sigmas.yaw_rad,
         });
     }
 

@@ -531,11 +531,12 @@ fn print_report(r: &ServeReport) {
         r.latency_after_ping_ms.p95
     );
     println!(
-        "error against truth: MAE {:.2} m, RMSE {:.2} m, max {:.2} m, {:.0} % within 3 stated sigmas; {} resets; EKF rejected {} (non-finite {}, time {}, sender {}, frames {})",
+        "error against truth: MAE {:.2} m, RMSE {:.2} m, max {:.2} m, {:.1} % within 3 stated sigmas ({:.1} % in north, east and yaw each); {} resets; EKF rejected {} (non-finite {}, time {}, sender {}, frames {})",
         r.position_mae_m,
         r.position_rmse_m,
         r.position_max_m,
         100.0 * r.within_3_sigma,
+        100.0 * r.consistent_share,
         r.ekf.resets,
         r.ekf.rejected_non_finite + r.ekf.rejected_time_not_increasing + r.ekf.rejected_sender + r.ekf.rejected_frames,
         r.ekf.rejected_non_finite,

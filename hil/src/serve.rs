@@ -83,8 +83,11 @@ pub struct ServeReport {
     /// first pose, so that the start's heading offset is not counted; comparable with `oislam eval`.
     pub relative_to_first: Option<Metrics>,
     /// Share of estimates whose error is within three of their stated sigmas (a consistent
-    /// covariance keeps this near 1; EKF3 weighs the estimates by it).
+    /// covariance keeps this near 1; EKF3 weighs the estimates by it): the horizontal error
+    /// against sqrt(var north + var east), and (`consistent_share`) north, east and yaw each
+    /// against their own.
     pub within_3_sigma: f64,
+    pub consistent_share: f64,
     pub pings_sent: u64,
     pub fires_received: u64,
     pub sonar_connections: u64,
@@ -361,6 +364,7 @@ pub fn serve(
         position_max_m: max,
         relative_to_first: metrics::evaluate(&estimated, &truth).ok(),
         within_3_sigma: within,
+        consistent_share: received.iter().filter(|r| r.is_consistent()).count() as f64 / received.len().max(1) as f64,
         pings_sent: pings,
         fires_received: fires,
         sonar_connections,

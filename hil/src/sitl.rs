@@ -97,6 +97,15 @@ pub struct FollowReport {
     /// oislam's estimated yaw (VISION_POSITION_ESTIMATE) against SIM_STATE's, the same way.
     pub estimate_yaw_bias_deg: f64,
     pub estimate_yaw_error_mean_deg: f64,
+    /// The first of oislam's estimates: its yaw against SIM_STATE's, degrees; and the largest
+    /// such error over the estimates of the following 60 s.
+    pub first_estimate_yaw_error_deg: Option<f64>,
+    pub early_yaw_error_max_deg: f64,
+    /// Share of oislam's estimates whose north, east and yaw errors against SITL's truth (moved
+    /// to the DVL, whose position the estimate is: VISO_POS_X/Y) each lie within 3 of the
+    /// sigmas its covariance states; and how many stated a covariance.
+    pub consistent_share: f64,
+    pub estimates_with_covariance: u64,
     /// SIM_STATE's yaw against its own course over ground (atan2 of ve, vn) while moving faster
     /// than 0.3 m/s, mean signed, degrees: which of the two headings agrees with the motion.
     pub sim_yaw_minus_course_deg: f64,
@@ -133,6 +142,13 @@ impl FollowReport {
         }
         if self.cross_track_mean_m.is_nan() || self.cross_track_mean_m > 1.0 {
             f.push(format!("cross-track error {:.2} m", self.cross_track_mean_m));
+        }
+        // A confident wrong estimate is worse than none: what oislam stated must cover its error.
+        if self.estimates_with_covariance > 0 && self.consistent_share < 0.99 {
+            f.push(format!("{:.1} % of the estimates within 3 of their stated sigmas", 100.0 * self.consistent_share));
+        }
+        if let Some(e) = self.first_estimate_yaw_error_deg.filter(|e| e.abs() > 2.0) {
+            f.push(format!("the first estimate's yaw {e:+.1} deg off"));
         }
         f
     }
@@ -266,6 +282,8 @@ pub fn follow(
     let (mut true_yaw, mut yaw_errors, mut estimate_yaw_errors): (Option<f64>, Vec<f64>, Vec<f64>) =
         (None, Vec::new(), Vec::new());
     let mut crab = Vec::new();
+    let lever = Point2::new(config.sensors.dvl_offset_m[0], config.sensors.dvl_offset_m[1]);
+    let (mut first_estimate_s, mut consistent) = (None, 0u64);
     let mut row =
         TrackRow { ekf: [f64::NAN; 2], estimate: [f64::NAN; 3], attitude_yaw: f64::NAN, ..TrackRow::default() };
     // The carrot's station along the route, tracked continuously.
@@ -382,7 +400,22 @@ pub fn follow(
                     }
                     if let Some(y) = true_yaw {
                         let d = v.yaw as f64 - y;
-                        estimate_yaw_errors.push(d.sin().atan2(d.cos()).to_degrees());
+                        let yaw_error = d.sin().atan2(d.cos());
+                        estimate_yaw_errors.push(yaw_error.to_degrees());
+                        let since = *first_estimate_s.get_or_insert(t);
+                        report.first_estimate_yaw_error_deg.get_or_insert(yaw_error.to_degrees());
+                        if t - since <= 60.0 {
+                            report.early_yaw_error_max_deg =
+                                report.early_yaw_error_max_deg.max(yaw_error.abs().to_degrees());
+                        }
+                        // Covariance over (x, y, z, roll, pitch, yaw), upper triangle by rows.
+                        let sigma = [0, 6, 20].map(|i| (v.covariance[i] as f64).sqrt());
+                        if let Some(tr) = truth_ned.filter(|_| sigma.iter().all(|s| s.is_finite())) {
+                            let dvl = tr + lever.rotate(y);
+                            let errors = [v.x as f64 - dvl.x, v.y as f64 - dvl.y, yaw_error];
+                            report.estimates_with_covariance += 1;
+                            consistent += errors.iter().zip(sigma).all(|(e, s)| e.abs() <= 3.0 * s) as u64;
+                        }
                     }
                     row.estimate = [v.x as f64, v.y as f64, v.yaw as f64];
                 }
@@ -485,6 +518,7 @@ pub fn follow(
     report.attitude_yaw_error_mean_deg = mean(&yaw_errors.iter().map(|e| e.abs()).collect::<Vec<_>>());
     report.estimate_yaw_bias_deg = mean(&estimate_yaw_errors);
     report.estimate_yaw_error_mean_deg = mean(&estimate_yaw_errors.iter().map(|e| e.abs()).collect::<Vec<_>>());
+    report.consistent_share = consistent as f64 / report.estimates_with_covariance.max(1) as f64;
     if let Some(armed) = report.armed_s {
         let flown = report.wall_s - armed;
         report.planned_m = carrot_station;
@@ -564,7 +598,16 @@ mod tests {
         };
         let f = parked.failures();
         assert!(f.iter().any(|m| m.contains("never armed")) && f.iter().any(|m| m.contains("covered")), "{f:?}");
-        let crept = FollowReport { along_track_speed_mps: 0.12, covered_share: 0.25, ..flew };
+        let crept = FollowReport { along_track_speed_mps: 0.12, covered_share: 0.25, ..flew.clone() };
         assert_eq!(crept.failures().len(), 2, "{:?}", crept.failures());
+        // Flown, but on estimates that claimed more than they knew, or started off in heading.
+        let overconfident = FollowReport {
+            estimates_with_covariance: 1000,
+            consistent_share: 0.42,
+            first_estimate_yaw_error_deg: Some(46.9),
+            ..flew
+        };
+        let f = overconfident.failures();
+        assert!(f.len() == 2 && f[0].contains("42.0 %") && f[1].contains("+46.9 deg"), "{f:?}");
     }
 }

@@ -13,7 +13,7 @@ use crate::geometry::{Mat3, Point2, Pose2, Tangent};
 use crate::overhead::Georeference;
 use crate::overhead::OverheadSource;
 use crate::record::Stream;
-use crate::slam::compass::HeadingSource;
+use crate::slam::compass::{HeadingSource, HeadingStatus};
 use crate::slam::driver::StageClock;
 use crate::slam::offline::{Feeder, MapAiding, OfflineRun};
 use crate::sonar::protocol::StatusMessage;
@@ -70,6 +70,9 @@ pub struct Companion {
     recent_estimates: std::collections::VecDeque<f64>,
     /// The latest EKF_STATUS_REPORT: when, its flags, its horizontal position variance.
     ekf: Option<(f64, mav::EkfStatusFlags, f32)>,
+    /// The heading's status last told, and whether the pilot was told it is known.
+    heading_told: Option<HeadingStatus>,
+    heading_announced: bool,
 }
 
 impl Companion {
@@ -103,6 +106,8 @@ impl Companion {
             track: Track::default(),
             recent_estimates: Default::default(),
             ekf: None,
+            heading_told: None,
+            heading_announced: false,
             config,
         }
     }
@@ -140,6 +145,7 @@ impl Companion {
         if stream == Stream::OculusStatus {
             self.take_sonar_status(bytes);
         }
+        self.tell_heading();
         let mut step = Step::default();
         if !fed.keyframes.is_empty() {
             self.keyframe_covariance = self.feeder.slam.latest_covariance();
@@ -232,6 +238,31 @@ impl Companion {
             }
             _ => {}
         }
+    }
+
+    /// Until the heading is first known, what it waits for (each change once); then that it is
+    /// known and the estimates start. Later restarts of the source are the log's: the gyro
+    /// carries the heading through them and the graph's covariance says how well.
+    fn tell_heading(&mut self) {
+        let compass = &self.feeder.compass;
+        let status = compass.status();
+        if self.heading_told == Some(status) || status == HeadingStatus::NoAttitude {
+            return;
+        }
+        let notice = match compass.stats.known_after_s {
+            // Settling takes a second; a missing declination needs the pilot.
+            None if status == HeadingStatus::NoDeclination => {
+                Notice::warning(format!("oislam: no estimates yet: {}", status.describe()))
+            }
+            None => Notice::info(format!("oislam: no estimates yet: {}", status.describe())),
+            Some(after) if !self.heading_announced => {
+                self.heading_announced = true;
+                Notice::info(format!("oislam: heading known after {after:.1} s; estimates start"))
+            }
+            Some(_) => Notice::log(format!("heading: {}", status.describe())),
+        };
+        self.session.say(notice);
+        self.heading_told = Some(status);
     }
 
     fn take_sonar_status(&mut self, bytes: &[u8]) {
@@ -378,6 +409,7 @@ impl Companion {
                     Some(_) if self.dvl_degraded => "silent",
                     Some(_) => "ok",
                 },
+                heading: self.feeder.compass.status().describe(),
                 keyframes: slam.keyframes.len(),
                 oi_registered: stats.map_or(0, |s| s.registered),
                 oi_rejected: stats.map_or(0, |s| s.rejected.values().sum()),

@@ -57,6 +57,8 @@ pub struct StatusView {
     pub sonar: SonarView,
     /// "ok", "silent" or "none yet".
     pub dvl: &'static str,
+    /// Whether the heading is known, else what it waits for: no estimate goes out before it is.
+    pub heading: &'static str,
     pub keyframes: usize,
     pub oi_registered: u64,
     pub oi_rejected: u64,

@@ -246,8 +246,12 @@ pub struct CompassHeading {
     /// Dead reckoning's heading minus the integrated yaw, fixed when the heading is first known:
     /// dead reckoning starts there.
     dead_reckoning_start: Option<f64>,
-    /// Since when the AHRS's yaw has had no step: its first sample or its last step.
+    /// Since when the AHRS's yaw has had no step (its first sample or its last step), and its
+    /// yaw minus the integrated yaw then: where dead reckoning starts with the AHRS source.
     ahrs_steady_since: Option<f64>,
+    ahrs_start: f64,
+    /// The integrated yaw at the last ATTITUDE sample.
+    last_integrated: Option<f64>,
     /// The first ATTITUDE sample's boot time.
     first_attitude_s: Option<f64>,
     status: HeadingStatus,
@@ -269,6 +273,8 @@ impl CompassHeading {
             last_gyro: None,
             dead_reckoning_start: None,
             ahrs_steady_since: None,
+            ahrs_start: 0.0,
+            last_integrated: None,
             first_attitude_s: None,
             status: HeadingStatus::NoAttitude,
             specific_force: None,
@@ -392,7 +398,8 @@ impl CompassHeading {
         if stepped {
             self.stats.ahrs_steps += 1;
         }
-        if stepped || self.ahrs_steady_since.is_none() {
+        let restarted = stepped || self.ahrs_steady_since.is_none();
+        if restarted {
             self.ahrs_steady_since = Some(time_boot_s);
         }
         self.first_attitude_s.get_or_insert(time_boot_s);
@@ -423,13 +430,49 @@ impl CompassHeading {
             _ => None,
         };
         let integrated = self.integrated.map_or(yaw, |i| i.at(time_boot_s));
+        self.last_integrated = Some(integrated);
+        if restarted {
+            self.ahrs_start = wrap_angle(yaw - integrated);
+        }
         let start = match (self.dead_reckoning_start, absolute) {
             (Some(start), _) => start,
             (None, Some(absolute)) => {
                 self.stats.known_after_s = self.first_attitude_s.map(|f| time_boot_s - f);
-                *self.dead_reckoning_start.insert(wrap_angle(absolute - integrated))
+                // From where the source has been steady: what arrived since can be dead-reckoned.
+                let start = match self.config.source {
+                    HeadingSource::Ahrs => self.ahrs_start,
+                    HeadingSource::Magnetometer => wrap_angle(absolute - integrated),
+                };
+                *self.dead_reckoning_start.insert(start)
             }
             (None, None) => return None,
+        };
+        Some(Heading { dead_reckoning: wrap_angle(integrated + start), absolute })
+    }
+
+    /// Whether dead reckoning has started: the heading was known once.
+    pub fn has_started(&self) -> bool {
+        self.dead_reckoning_start.is_some()
+    }
+
+    /// The integrated yaw at the last ATTITUDE sample: continuous through the settling (a step
+    /// is no turn), so that what arrived before the heading was known can be dead-reckoned once
+    /// it is ([`CompassHeading::settled_heading`]).
+    pub fn integrated_yaw(&self) -> Option<f64> {
+        self.last_integrated
+    }
+
+    /// Once the heading is known, the heading of an earlier ATTITUDE sample (`time_boot_s`, its
+    /// integrated yaw and its AHRS yaw): dead reckoning's from the start fixed since, and the
+    /// absolute one where the source was already steady then (the AHRS since its last step, the
+    /// magnetometer filter since it started, at its offset now).
+    pub fn settled_heading(&self, time_boot_s: f64, integrated: f64, ahrs_yaw: f64) -> Option<Heading> {
+        let start = self.dead_reckoning_start?;
+        let absolute = match self.config.source {
+            HeadingSource::Ahrs => self.ahrs_steady_since.filter(|&s| time_boot_s >= s).map(|_| ahrs_yaw),
+            HeadingSource::Magnetometer => {
+                self.offset.filter(|o| time_boot_s >= o.since).map(|o| wrap_angle(integrated + o.value))
+            }
         };
         Some(Heading { dead_reckoning: wrap_angle(integrated + start), absolute })
     }

@@ -6,7 +6,7 @@
 //! their start time, each put on that clock by their quickest recent arrival (less, for pings,
 //! the two-way travel to the set range and the transfer at 100 Mbit/s).
 
-use super::compass::{CompassHeading, CompassStats, HeadingStatus};
+use super::compass::{CompassHeading, CompassStats, Heading, HeadingStatus};
 use super::driver::{InitialFix, Slam, SlamConfig, StageClock};
 use crate::autopilot::TelemetrySample;
 use crate::autopilot::intake::{AutopilotClock, MavlinkFramer, param_name, sample_of};
@@ -220,7 +220,58 @@ pub struct Feeder {
     latest_time: f64,
     /// Pings (time, image) waiting for the dead reckoning to cover them.
     waiting_pings: std::collections::VecDeque<(f64, PolarImage)>,
+    /// What arrived before the heading was first known, in order.
+    settling: std::collections::VecDeque<Arrived>,
 }
+
+/// What dead reckoning and the driver take from the feed, on the SLAM's clock.
+enum Arrived {
+    /// ATTITUDE before the heading was known: its heading once it is.
+    SettlingAttitude {
+        t: f64,
+        time_boot_s: f64,
+        integrated: f64,
+        yaw: f64,
+        yaw_rate: f64,
+    },
+    Attitude {
+        t: f64,
+        heading: Heading,
+        yaw_rate: f64,
+    },
+    /// A DVL report's body displacement over `dt`.
+    Dvl {
+        t: f64,
+        dt: f64,
+        delta: [f64; 2],
+    },
+    /// A NED velocity held over `dt`.
+    Velocity {
+        t: f64,
+        dt: f64,
+        ned: [f64; 2],
+    },
+    Ping {
+        t: f64,
+        img: PolarImage,
+    },
+}
+
+impl Arrived {
+    fn time(&self) -> f64 {
+        match self {
+            Self::SettlingAttitude { t, .. }
+            | Self::Attitude { t, .. }
+            | Self::Dvl { t, .. }
+            | Self::Velocity { t, .. }
+            | Self::Ping { t, .. } => *t,
+        }
+    }
+}
+
+/// Longest the feed waits for the heading before it drops what arrived (seconds): a
+/// magnetometer without a declination may never be known.
+const SETTLING_LIMIT_S: f64 = 60.0;
 
 impl Feeder {
     pub fn new(config: SlamConfig, clock: Box<dyn StageClock>) -> Self {
@@ -249,6 +300,7 @@ impl Feeder {
             overhead_outcomes: Vec::new(),
             latest_time: f64::NEG_INFINITY,
             waiting_pings: Default::default(),
+            settling: Default::default(),
         }
     }
 
@@ -312,11 +364,22 @@ impl Feeder {
                         Some(TelemetrySample::Dvl(_)) if link == LinkEvent::Late => self.dvl_late += 1,
                         Some(TelemetrySample::Attitude(a)) => {
                             let t = self.clock.observe(a.time_boot_s, arrival);
-                            // Dead reckoning starts once the heading is known.
-                            if let Some(heading) =
-                                self.compass.add_attitude(a.time_boot_s, a.roll, a.pitch, a.yaw, a.yaw_rate)
-                            {
-                                self.slam.add_attitude(t, heading, a.yaw_rate)
+                            let heading = self.compass.add_attitude(a.time_boot_s, a.roll, a.pitch, a.yaw, a.yaw_rate);
+                            let arrived = match (heading, self.compass.integrated_yaw()) {
+                                (Some(heading), _) => Some(Arrived::Attitude { t, heading, yaw_rate: a.yaw_rate }),
+                                (None, Some(integrated)) if a.yaw.is_finite() && a.yaw_rate.is_finite() => {
+                                    Some(Arrived::SettlingAttitude {
+                                        t,
+                                        time_boot_s: a.time_boot_s,
+                                        integrated,
+                                        yaw: a.yaw,
+                                        yaw_rate: a.yaw_rate,
+                                    })
+                                }
+                                (None, _) => None,
+                            };
+                            if let Some(arrived) = arrived {
+                                self.dead_reckon(arrived, made);
                             }
                         }
                         Some(TelemetrySample::RawImu(m)) => self.compass.add_raw_imu(&m),
@@ -335,17 +398,12 @@ impl Feeder {
                             self.dvl_elapsed_s += (d.dt_s * n).max(0.0);
                             let arrived = self.clock.at(arrival);
                             let t = self.dvl_clock.time(self.dvl_elapsed_s, arrived);
-                            self.slam.add_dvl(t, d.dt_s * n, delta);
-                            if let Some(p) = self.slam.dead_reckoning.pose_at(t)
-                                && self.dead_reckoning.stamps.last().is_none_or(|&last| t > last)
-                            {
-                                self.dead_reckoning.push(t, p);
-                            }
+                            self.dead_reckon(Arrived::Dvl { t, dt: d.dt_s * n, delta }, made);
                         }
                         _ => match &m {
                             MavMessage::VISION_SPEED_ESTIMATE(v) => {
                                 let t = self.clock.at(arrival);
-                                self.speed_estimate(t, [v.x as f64, v.y as f64]);
+                                self.speed_estimate(t, [v.x as f64, v.y as f64], made);
                             }
                             // The preflight check asks for it: the compass's declination.
                             MavMessage::PARAM_VALUE(p) if param_name(p) == "COMPASS_DEC" => {
@@ -371,8 +429,7 @@ impl Feeder {
                                     - 2.0 * img.max_range() / c
                                     - frame.len() as f64 * ETHERNET_S_PER_BYTE;
                                 let t = self.ping_clock.time(p.ping_start_time, arrived);
-                                self.waiting_pings.push_back((t, img));
-                                self.release_pings(made, false);
+                                self.dead_reckon(Arrived::Ping { t, img }, made);
                             }
                             Ok(_) => {}
                             Err(_) => self.bad_pings += 1,
@@ -416,10 +473,60 @@ impl Feeder {
 
     /// VISION_SPEED_ESTIMATE (NED velocity, the DVL extension's other mode), held over the time
     /// since the last one.
-    fn speed_estimate(&mut self, t: f64, ned: [f64; 2]) {
+    fn speed_estimate(&mut self, t: f64, ned: [f64; 2], made: &mut Vec<usize>) {
         let last = self.last_speed_estimate.replace(t);
         let Some(dt) = last.map(|l| t - l).filter(|&dt| dt > 0.0 && dt <= 1.0) else { return };
-        self.slam.dead_reckoning.add_velocity_ned(t, dt, ned);
+        self.dead_reckon(Arrived::Velocity { t, dt, ned }, made);
+    }
+
+    /// What dead reckoning and the driver take, in the order it arrived. Until the heading is
+    /// first known it waits (up to [`SETTLING_LIMIT_S`]); then everything since the heading's
+    /// source was steady is dead-reckoned from there, as if the heading had been known all along.
+    fn dead_reckon(&mut self, arrived: Arrived, made: &mut Vec<usize>) {
+        if !self.compass.has_started() {
+            let newest = arrived.time();
+            self.settling.push_back(arrived);
+            while self.settling.front().is_some_and(|a| a.time() < newest - SETTLING_LIMIT_S) {
+                self.drop_settling_front();
+            }
+            return;
+        }
+        while let Some(earlier) = self.settling.pop_front() {
+            self.take(earlier, made);
+        }
+        self.take(arrived, made);
+    }
+
+    /// One arrival that waited too long for the heading: a ping is counted as one without dead
+    /// reckoning, the rest is lost.
+    fn drop_settling_front(&mut self) {
+        if let Some(Arrived::Ping { t, img }) = self.settling.pop_front() {
+            self.slam.add_ping(t, &img);
+        }
+    }
+
+    fn take(&mut self, arrived: Arrived, made: &mut Vec<usize>) {
+        match arrived {
+            Arrived::SettlingAttitude { t, time_boot_s, integrated, yaw, yaw_rate } => {
+                if let Some(heading) = self.compass.settled_heading(time_boot_s, integrated, yaw) {
+                    self.slam.add_attitude(t, heading, yaw_rate);
+                }
+            }
+            Arrived::Attitude { t, heading, yaw_rate } => self.slam.add_attitude(t, heading, yaw_rate),
+            Arrived::Dvl { t, dt, delta } => {
+                self.slam.add_dvl(t, dt, delta);
+                self.record_dead_reckoning(t);
+            }
+            Arrived::Velocity { t, dt, ned } => {
+                self.slam.dead_reckoning.add_velocity_ned(t, dt, ned);
+                self.record_dead_reckoning(t);
+            }
+            Arrived::Ping { t, img } => self.waiting_pings.push_back((t, img)),
+        }
+        self.release_pings(made, false);
+    }
+
+    fn record_dead_reckoning(&mut self, t: f64) {
         if let Some(p) = self.slam.dead_reckoning.pose_at(t)
             && self.dead_reckoning.stamps.last().is_none_or(|&last| t > last)
         {
@@ -450,6 +557,9 @@ impl Feeder {
 
     /// Ends the run: the warnings a person should read, and everything produced.
     pub fn finish(mut self, mut warnings: Vec<String>) -> OfflineRun {
+        while !self.settling.is_empty() {
+            self.drop_settling_front();
+        }
         self.release_pings(&mut Vec::new(), true);
         if self.pings == 0 {
             warnings.push("the recording holds no sonar pings: the result is dead reckoning only".into());
