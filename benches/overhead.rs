@@ -4,24 +4,17 @@
 //! registration: carve, (network, synthetic outline,) outline, ICP and overlap; median and p90,
 //! the rate against the 100 Hz target, and each stage's share.
 
+use oislam::clock::{MonotonicClock, NoClock};
 use oislam::geometry::Pose2;
 use oislam::overhead::{OverheadAiding, OverheadConfig, OverheadMap, OverheadQuery, OverheadSource, RegistrationKind};
 use oislam::sim::mission::{MissionConfig, run_mission};
 use oislam::sim::overhead::{CameraModel, render_overhead};
 use oislam::sim::{builtin_world, resolve_trajectory};
-use oislam::slam::driver::{NoClock, SlamConfig, StageClock};
+use oislam::slam::driver::SlamConfig;
 use oislam::slam::offline::Feeder;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
-
-struct Wall(Instant);
-
-impl StageClock for Wall {
-    fn now_s(&self) -> f64 {
-        self.0.elapsed().as_secs_f64()
-    }
-}
 
 fn main() {
     let world = builtin_world("val-marina").expect("built-in");
@@ -60,7 +53,7 @@ fn main() {
             }
         };
         let source = OverheadSource { map: map.clone(), registration };
-        let aiding = OverheadAiding::new(source, mount, Box::new(Wall(Instant::now())));
+        let aiding = OverheadAiding::new(source, mount, Box::new(MonotonicClock::start()));
         let (mut totals, mut shares, mut registered) = (Vec::new(), BTreeMap::<&str, f64>::new(), 0);
         for round in 0..5 {
             for (k, kf) in run.slam.keyframes.iter().enumerate() {

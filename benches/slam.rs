@@ -63,7 +63,7 @@ fn keyframe_steps() {
     let world = builtin_world("val-loop").expect("built-in");
     let mut trajectory = resolve_trajectory("long-distance", &world, 0).expect("named");
     trajectory.loops = 14;
-    let mut feeder = Feeder::new(SlamConfig::default(), Box::new(oislam::slam::driver::NoClock));
+    let mut feeder = Feeder::new(SlamConfig::default(), Box::new(oislam::clock::NoClock));
     let mut steps: Vec<(usize, f64)> = Vec::new();
     run_mission(
         &world,

@@ -3,6 +3,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use oislam::clock::{MonotonicClock, StageClock};
 use oislam::companion::config::CompanionConfig;
 use oislam::companion::replay::Aided;
 use oislam::companion::view::LiveView;
@@ -18,7 +19,7 @@ use oislam::sim::dataset::{DatasetConfig, SampleMaker, world_mask, write_dataset
 use oislam::sim::export::write_simulation;
 use oislam::sim::overhead::CameraModel;
 use oislam::sim::{BUILTIN_WORLDS, MissionConfig, resolve_trajectory, resolve_world};
-use oislam::slam::driver::{Link, SlamConfig, StageClock};
+use oislam::slam::driver::{Link, SlamConfig};
 use oislam::slam::offline::{MapAiding, OfflineRun, run_recording};
 use oislam::slam::report::{SlamReport, report, write_outputs};
 use oislam::sonar::protocol::Message;
@@ -489,7 +490,7 @@ fn map_check(file: &Path, preview: Option<PathBuf>) -> Result<()> {
         share(1),
         share(2)
     );
-    println!("  {stored} of {tiles} tiles of {} px hold structure", oislam::overhead::map::TILE);
+    println!("  {stored} of {tiles} tiles of {} px hold structure", oislam::overhead::mask::TILE);
     if let Some(r) = &c.relief {
         let as_painted = MapConfig { relief: None, ..c.clone() }.load_mask()?.map_or([0; 3], |m| m.class_counts);
         let removed = |class: usize| {
@@ -642,14 +643,14 @@ fn replay(
     if web.is_some() {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let start = std::time::Instant::now();
+    let start = MonotonicClock::start();
     let mut paced = web;
     let r = oislam::companion::replay::replay_file(
         recording,
         sonar_dump,
         sonar_interval_ns,
         aided,
-        Box::new(WallClock(start)),
+        Box::new(start.clone()),
         |p| {
             bar.set_position(p.offset);
             if let Some(w) = paced.as_mut() {
@@ -658,7 +659,7 @@ fn replay(
         },
     )?;
     bar.finish_and_clear();
-    let wall = start.elapsed().as_secs_f64();
+    let wall = start.now_s();
     for w in &r.run.warnings {
         eprintln!("warning: {w}");
     }
@@ -756,15 +757,6 @@ fn load_slam_config(path: Option<&Path>) -> Result<SlamConfig> {
     }
 }
 
-/// A wall clock for the per-stage timings of reports (the stages never read it themselves).
-struct WallClock(std::time::Instant);
-
-impl StageClock for WallClock {
-    fn now_s(&self) -> f64 {
-        self.0.elapsed().as_secs_f64()
-    }
-}
-
 /// A map file and its structure mask.
 struct LoadedMap {
     config: MapConfig,
@@ -791,11 +783,7 @@ fn map_aiding(map: &LoadedMap, overhead: Option<&OverheadConfig>) -> Result<MapA
         }
         None => None,
     };
-    Ok(MapAiding {
-        fix: map.config.initial_fix(),
-        overhead: source,
-        clock: Box::new(WallClock(std::time::Instant::now())),
-    })
+    Ok(MapAiding { fix: map.config.initial_fix(), overhead: source, clock: Box::new(MonotonicClock::start()) })
 }
 
 fn run_slam(recording: &Path, config: SlamConfig, aiding: Option<MapAiding>) -> Result<(OfflineRun, SlamReport)> {
@@ -804,13 +792,13 @@ fn run_slam(recording: &Path, config: SlamConfig, aiding: Option<MapAiding>) -> 
         ProgressStyle::with_template("slam {bar:40} {percent:>3}% {elapsed_precise} eta {eta}")
             .expect("valid template"),
     );
-    let start = std::time::Instant::now();
-    let run = run_recording(recording, config, aiding, Box::new(WallClock(start)), |off| bar.set_position(off))?;
+    let start = MonotonicClock::start();
+    let run = run_recording(recording, config, aiding, Box::new(start.clone()), |off| bar.set_position(off))?;
     bar.finish_and_clear();
     for w in &run.warnings {
         eprintln!("warning: {w}");
     }
-    let rep = report(&run, recording, start.elapsed().as_secs_f64());
+    let rep = report(&run, recording, start.now_s());
     Ok((run, rep))
 }
 

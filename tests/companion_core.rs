@@ -7,11 +7,11 @@ use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega as mav;
 use oislam::autopilot::intake::MavlinkFramer;
 use oislam::autopilot::{MavlinkEncoder, TelemetrySample};
+use oislam::clock::NoClock;
 use oislam::companion::config::{CompanionConfig, MapConfig, OutputMessage};
 use oislam::companion::core::Companion;
 use oislam::overhead::Georeference;
 use oislam::record::Stream;
-use oislam::slam::driver::NoClock;
 use oislam::sonar::protocol::MessageHeader;
 
 fn heartbeat() -> mav::MavMessage {

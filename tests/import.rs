@@ -316,8 +316,9 @@ mod damaged_tlogs {
 /// declination (sd 3.2 deg over the log, at the surface in waves): -1.5 deg with it.
 #[test]
 fn the_real_tlog_s_magnetometer_heading_agrees_with_its_ahrs_to_the_declination() {
+    use oislam::clock::NoClock;
     use oislam::slam::compass::{HeadingConfig, HeadingSource};
-    use oislam::slam::driver::{NoClock, SlamConfig};
+    use oislam::slam::driver::SlamConfig;
     use oislam::slam::offline::Feeder;
     let Some(path) = common::shared_data("tlog/bluerov2-surface-ardusub-4.1.1.tlog") else { return };
     let heading = HeadingConfig { source: HeadingSource::Magnetometer, ..Default::default() };

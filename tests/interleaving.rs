@@ -4,11 +4,12 @@
 
 mod common;
 
+use oislam::clock::NoClock;
 use oislam::geometry::Pose2;
 use oislam::record::Stream;
 use oislam::sim::mission::Arrival;
 use oislam::sim::{MissionConfig, builtin_world, run_mission};
-use oislam::slam::driver::{NoClock, SlamConfig};
+use oislam::slam::driver::SlamConfig;
 use oislam::slam::offline::Feeder;
 
 fn mission() -> Vec<Arrival> {

@@ -5,6 +5,7 @@
 
 mod common;
 
+use oislam::clock::NoClock;
 use oislam::eval::metrics::{AbsoluteMetrics, evaluate_absolute};
 use oislam::geometry::Point2;
 use oislam::overhead::registration::{AlignmentConfig, DirectRegistration, OverheadRegistration};
@@ -12,7 +13,7 @@ use oislam::overhead::{MapConfig, OverheadConfig, OverheadMap, OverheadSource, R
 use oislam::sim::export::write_simulation;
 use oislam::sim::overhead::{CameraModel, render_overhead};
 use oislam::sim::{MissionConfig, World, builtin_world, resolve_trajectory};
-use oislam::slam::driver::{NoClock, SlamConfig};
+use oislam::slam::driver::SlamConfig;
 use oislam::slam::offline::{MapAiding, OfflineRun, run_recording};
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};

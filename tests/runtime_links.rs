@@ -210,7 +210,7 @@ fn a_companion_killed_with_sigkill_leaves_a_recording_that_replays() {
         None,
         200_000_000,
         oislam::companion::replay::Aided::load(CompanionConfig::default()).unwrap(),
-        Box::new(oislam::slam::driver::NoClock),
+        Box::new(oislam::clock::NoClock),
         |_| {},
     )
     .unwrap();

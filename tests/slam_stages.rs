@@ -5,13 +5,14 @@ mod common;
 
 use oislam::autopilot::intake::{MavlinkFramer, sample_of};
 use oislam::autopilot::{MavlinkEncoder, TelemetrySample};
+use oislam::clock::NoClock;
 use oislam::geometry::{Point2, Pose2};
 use oislam::record::{RecordWriter, Stream};
 use oislam::sim::mission::{Arrival, MissionConfig, run_mission};
 use oislam::sim::sonar::{AcousticScene, PingGeometry, SonarSynthesizer};
 use oislam::sim::{Trajectory, builtin_world};
 use oislam::slam::cfar::Cfar;
-use oislam::slam::driver::{NoClock, SlamConfig};
+use oislam::slam::driver::SlamConfig;
 use oislam::slam::icp::{ConsensusGrid, GuessSearch, Icp, IcpConfig, ScanTarget};
 use oislam::slam::offline::{OfflineRun, run_recording};
 use oislam::slam::projection::Projector;

@@ -157,7 +157,7 @@ mod any_ping_shape {
     use oislam::overhead::Georeference;
     use oislam::overhead::MaskClass;
     use oislam::overhead::candidate::carve;
-    use oislam::overhead::map::{MaskBuilder, PixelTransform};
+    use oislam::overhead::mask::{MaskBuilder, PixelTransform};
     use oislam::slam::cfar::{Cfar, CfarConfig};
     use oislam::slam::projection::{ProjectionConfig, Projector};
     use oislam::sonar::PolarImage;

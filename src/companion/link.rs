@@ -1,9 +1,13 @@
-//! The autopilot link's transports: UDP in/out, TCP in/out (BlueOS router endpoints, SITL) and
-//! serial. A transport only moves bytes; framing is the intake's job, so that every received
-//! byte can be recorded as it came. A lost link is reopened with a growing back-off (0.5 s to
-//! 5 s), never in a spin.
+//! The autopilot link: one task that owns the connection to ArduSub, hands every received byte
+//! to the core as a record (stamped on arrival, before any parsing, so that a recording holds
+//! what came) and writes what the core sends back. Framing is the intake's job; a transport
+//! only moves bytes. Each transport (UDP in/out for BlueOS router endpoints, TCP in/out for
+//! SITL, serial for a Pixhawk on USB) is one function of the same shape over [`LinkIo`]. A lost
+//! link is reopened with a growing back-off (0.5 s to 5 s), never in a spin; the task stops
+//! when the shutdown signal turns.
 
-use super::runtime::{Clock, Input};
+use super::io::{Backoff, Input};
+use crate::clock::MonotonicClock;
 use crate::record::Stream;
 use std::io::{Read, Write};
 use std::net::SocketAddr;
@@ -13,18 +17,36 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream, UdpSocket};
 use tokio::sync::{mpsc, watch};
 
+/// Where the autopilot is, parsed once from `autopilot.connection`: one variant per transport,
+/// each with what it needs.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Endpoint {
     /// Listen for datagrams; answer whoever sent the last one.
-    UdpIn(String),
+    UdpIn(NetAddress),
     /// Send datagrams to this address (and read the answers).
-    UdpOut(String),
-    TcpIn(String),
-    TcpOut(String),
-    Serial {
-        device: String,
-        baud: u32,
-    },
+    UdpOut(NetAddress),
+    TcpIn(NetAddress),
+    TcpOut(NetAddress),
+    Serial(SerialDevice),
+}
+
+/// A host (name or address, as written) and a port.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NetAddress {
+    pub host: String,
+    pub port: u16,
+}
+
+impl std::fmt::Display for NetAddress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:{}", self.host, self.port)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SerialDevice {
+    pub device: String,
+    pub baud: u32,
 }
 
 #[derive(Debug, Error)]
@@ -48,8 +70,8 @@ impl Endpoint {
                 if host.is_empty() {
                     return Err(format!("{c:?} has no host"));
                 }
-                port.parse::<u16>().map_err(|_| format!("{c:?}: port {port:?} is not 0..=65535"))?;
-                let a = rest.to_string();
+                let port = port.parse::<u16>().map_err(|_| format!("{c:?}: port {port:?} is not 0..=65535"))?;
+                let a = NetAddress { host: host.to_string(), port };
                 Ok(match scheme {
                     "udpin" => Endpoint::UdpIn(a),
                     "udpout" => Endpoint::UdpOut(a),
@@ -64,7 +86,7 @@ impl Endpoint {
                 }
                 match baud.parse::<u32>() {
                     Ok(baud) if (1200..=4_000_000).contains(&baud) => {
-                        Ok(Endpoint::Serial { device: device.into(), baud })
+                        Ok(Endpoint::Serial(SerialDevice { device: device.into(), baud }))
                     }
                     _ => Err(format!("{c:?}: baud {baud:?} is not a rate between 1200 and 4000000")),
                 }
@@ -72,194 +94,173 @@ impl Endpoint {
             other => Err(format!("{c:?}: unknown scheme {other:?} (udpin, udpout, tcpin, tcpout, serial)")),
         }
     }
-
-    fn name(&self) -> String {
-        match self {
-            Endpoint::UdpIn(a) => format!("udpin:{a}"),
-            Endpoint::UdpOut(a) => format!("udpout:{a}"),
-            Endpoint::TcpIn(a) => format!("tcpin:{a}"),
-            Endpoint::TcpOut(a) => format!("tcpout:{a}"),
-            Endpoint::Serial { device, baud } => format!("serial:{device}:{baud}"),
-        }
-    }
 }
 
-/// Grows 0.5 s, 1 s, 2 s, 4 s, 5 s, 5 s ... and starts again after a good session.
-pub(crate) struct Backoff(u32);
-
-impl Backoff {
-    pub(crate) fn new() -> Self {
-        Self(0)
-    }
-    pub(crate) fn reset(&mut self) {
-        self.0 = 0;
-    }
-    pub(crate) fn next(&mut self) -> Duration {
-        let d = Duration::from_millis(500u64 << self.0.min(4)).min(Duration::from_secs(5));
-        self.0 += 1;
-        d
+impl std::fmt::Display for Endpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Endpoint::UdpIn(a) => write!(f, "udpin:{a}"),
+            Endpoint::UdpOut(a) => write!(f, "udpout:{a}"),
+            Endpoint::TcpIn(a) => write!(f, "tcpin:{a}"),
+            Endpoint::TcpOut(a) => write!(f, "tcpout:{a}"),
+            Endpoint::Serial(s) => write!(f, "serial:{}:{}", s.device, s.baud),
+        }
     }
 }
 
 /// A UDP link that hears nothing for this long is reported silent (it has no connection to lose).
 const UDP_SILENCE: Duration = Duration::from_secs(5);
 
-/// Runs the autopilot link until `shutdown`: received bytes go to the core as records, bytes
-/// from the core go out. Errors are logged and the link reopened.
-pub async fn run_autopilot_link(
-    endpoint: Endpoint,
-    clock: Clock,
+/// What every session of the link works with: the clock that stamps arrivals, the bounded
+/// channel of records to the core and the one of bytes from it.
+pub struct LinkIo {
+    clock: MonotonicClock,
     to_core: mpsc::Sender<Input>,
-    mut from_core: mpsc::Receiver<Vec<u8>>,
-    mut shutdown: watch::Receiver<bool>,
-) {
-    let mut backoff = Backoff::new();
-    while !*shutdown.borrow() {
-        let started = clock.now_ns();
-        let result = tokio::select! {
-            r = session(&endpoint, &clock, &to_core, &mut from_core) => r,
-            _ = shutdown.changed() => return,
-        };
-        match result {
-            Ok(()) => tracing::warn!(link = %endpoint.name(), "autopilot link closed by the peer"),
-            Err(e) => tracing::warn!("autopilot link: {e}"),
-        }
-        // Drop what queued up while the link was down: stale estimates must not go out late.
-        while from_core.try_recv().is_ok() {}
-        if clock.now_ns().saturating_sub(started) > 10_000_000_000 {
-            backoff.reset();
-        }
-        let wait = backoff.next();
-        tokio::select! {
-            _ = tokio::time::sleep(wait) => {}
-            _ = shutdown.changed() => return,
+    from_core: mpsc::Receiver<Vec<u8>>,
+}
+
+impl LinkIo {
+    /// Bytes from the autopilot that arrived at `t_ns`, to the core.
+    async fn record(&self, t_ns: u64, bytes: Vec<u8>) {
+        // The core may be slow for a moment (a keyframe): wait rather than lose bytes.
+        let _ = self.to_core.send(Input::Record { stream: Stream::Mavlink, t_ns, bytes }).await;
+    }
+}
+
+/// The link task: owns the endpoint and the channels, reopens the link until shutdown.
+pub struct AutopilotLink {
+    endpoint: Endpoint,
+    io: LinkIo,
+    shutdown: watch::Receiver<bool>,
+}
+
+impl AutopilotLink {
+    pub fn new(
+        endpoint: Endpoint,
+        clock: MonotonicClock,
+        to_core: mpsc::Sender<Input>,
+        from_core: mpsc::Receiver<Vec<u8>>,
+        shutdown: watch::Receiver<bool>,
+    ) -> Self {
+        Self { endpoint, io: LinkIo { clock, to_core, from_core }, shutdown }
+    }
+
+    /// Runs the link until shutdown. A session that ends (the peer closed, an error) is logged
+    /// and reopened after the back-off, which starts again after a session of 10 s or more.
+    pub async fn run(mut self) {
+        let mut backoff = Backoff::new();
+        while !*self.shutdown.borrow() {
+            let started = self.io.clock.now_ns();
+            let result = tokio::select! {
+                r = session(&self.endpoint, &mut self.io) => r,
+                _ = self.shutdown.changed() => return,
+            };
+            match result {
+                Ok(()) => tracing::warn!(link = %self.endpoint, "autopilot link closed by the peer"),
+                Err(e) => tracing::warn!("autopilot link: {e}"),
+            }
+            // Drop what queued up while the link was down: stale estimates must not go out late.
+            while self.io.from_core.try_recv().is_ok() {}
+            if self.io.clock.now_ns().saturating_sub(started) > 10_000_000_000 {
+                backoff.reset();
+            }
+            let wait = backoff.next();
+            tokio::select! {
+                _ = tokio::time::sleep(wait) => {}
+                _ = self.shutdown.changed() => return,
+            }
         }
     }
 }
 
-/// Bytes from the autopilot that arrived at `t_ns`, to the core.
-async fn record(to_core: &mpsc::Sender<Input>, t_ns: u64, bytes: Vec<u8>) {
-    // The core may be slow for a moment (a keyframe): wait rather than lose bytes.
-    let _ = to_core.send(Input::Record { stream: Stream::Mavlink, t_ns, bytes }).await;
-}
-
-async fn session(
-    endpoint: &Endpoint,
-    clock: &Clock,
-    to_core: &mpsc::Sender<Input>,
-    from_core: &mut mpsc::Receiver<Vec<u8>>,
-) -> Result<(), LinkError> {
-    let name = endpoint.name();
-    let io = |source| LinkError::Io { endpoint: name.clone(), source };
-    let mut buf = vec![0u8; 4096];
+/// One session on `endpoint`'s transport, until the peer closes it or it fails.
+async fn session(endpoint: &Endpoint, io: &mut LinkIo) -> Result<(), LinkError> {
+    let name = endpoint.to_string();
+    let as_link_error = |source| LinkError::Io { endpoint: name.clone(), source };
     match endpoint {
-        Endpoint::UdpIn(addr) | Endpoint::UdpOut(addr) => {
-            let out = matches!(endpoint, Endpoint::UdpOut(_));
-            let socket = UdpSocket::bind(if out { "0.0.0.0:0" } else { addr.as_str() }).await.map_err(io)?;
-            let mut peer: Option<SocketAddr> = None;
-            if out {
-                peer =
-                    Some(
-                        tokio::net::lookup_host(addr.as_str()).await.map_err(io)?.next().ok_or_else(|| {
-                            io(std::io::Error::new(std::io::ErrorKind::NotFound, "host has no address"))
-                        })?,
-                    );
-            }
-            tracing::info!(link = %name, local = ?socket.local_addr().ok(), "autopilot link open");
-            let mut silent = false;
-            loop {
-                tokio::select! {
-                    r = tokio::time::timeout(UDP_SILENCE, socket.recv_from(&mut buf)) => match r {
-                        Ok(Ok((n, from))) => {
-                            if !out {
-                                peer = Some(from);
-                            }
-                            if silent {
-                                silent = false;
-                                tracing::info!(link = %name, "autopilot link hears again");
-                            }
-                            record(to_core, clock.now_ns(), buf[..n].to_vec()).await;
-                        }
-                        // A port-unreachable answer to our send: the peer is not up yet.
-                        Ok(Err(e)) if e.kind() == std::io::ErrorKind::ConnectionRefused => {}
-                        Ok(Err(e)) => return Err(io(e)),
-                        Err(_) => {
-                            if !silent {
-                                silent = true;
-                                tracing::warn!(link = %name, "autopilot link silent for {} s", UDP_SILENCE.as_secs());
-                            }
-                        }
-                    },
-                    Some(bytes) = from_core.recv() => {
-                        if let Some(p) = peer
-                            && let Err(e) = socket.send_to(&bytes, p).await
-                            && e.kind() != std::io::ErrorKind::ConnectionRefused
-                        {
-                            return Err(io(e));
-                        }
+        Endpoint::UdpIn(at) => udp_session(io, at, &name, UdpPeer::WhoeverSent).await.map_err(as_link_error),
+        Endpoint::UdpOut(at) => udp_session(io, at, &name, UdpPeer::This).await.map_err(as_link_error),
+        Endpoint::TcpIn(at) => tcp_in_session(io, at, &name).await.map_err(as_link_error),
+        Endpoint::TcpOut(at) => tcp_out_session(io, at, &name).await.map_err(as_link_error),
+        Endpoint::Serial(device) => serial_session(io, device, &name).await,
+    }
+}
+
+/// Whom a UDP link sends to.
+#[derive(Clone, Copy, PartialEq)]
+enum UdpPeer {
+    /// `udpin`: bound to the address; answers whoever sent the last datagram.
+    WhoeverSent,
+    /// `udpout`: an ephemeral port, sending to the address.
+    This,
+}
+
+async fn udp_session(io: &mut LinkIo, at: &NetAddress, name: &str, to: UdpPeer) -> std::io::Result<()> {
+    let address = at.to_string();
+    let socket = UdpSocket::bind(if to == UdpPeer::This { "0.0.0.0:0" } else { address.as_str() }).await?;
+    let mut peer: Option<SocketAddr> = None;
+    if to == UdpPeer::This {
+        peer = Some(
+            tokio::net::lookup_host(address.as_str())
+                .await?
+                .next()
+                .ok_or_else(|| std::io::Error::new(std::io::ErrorKind::NotFound, "host has no address"))?,
+        );
+    }
+    tracing::info!(link = %name, local = ?socket.local_addr().ok(), "autopilot link open");
+    let mut buf = vec![0u8; 4096];
+    let mut silent = false;
+    loop {
+        tokio::select! {
+            r = tokio::time::timeout(UDP_SILENCE, socket.recv_from(&mut buf)) => match r {
+                Ok(Ok((n, from))) => {
+                    if to == UdpPeer::WhoeverSent {
+                        peer = Some(from);
+                    }
+                    if silent {
+                        silent = false;
+                        tracing::info!(link = %name, "autopilot link hears again");
+                    }
+                    io.record(io.clock.now_ns(), buf[..n].to_vec()).await;
+                }
+                // A port-unreachable answer to our send: the peer is not up yet.
+                Ok(Err(e)) if e.kind() == std::io::ErrorKind::ConnectionRefused => {}
+                Ok(Err(e)) => return Err(e),
+                Err(_) => {
+                    if !silent {
+                        silent = true;
+                        tracing::warn!(link = %name, "autopilot link silent for {} s", UDP_SILENCE.as_secs());
                     }
                 }
-            }
-        }
-        Endpoint::TcpIn(addr) => {
-            let listener = TcpListener::bind(addr.as_str()).await.map_err(io)?;
-            tracing::info!(link = %name, local = ?listener.local_addr().ok(), "waiting for the autopilot");
-            let stream = listener.accept().await.map_err(io)?.0;
-            tcp_session(stream, &name, clock, to_core, from_core).await.map_err(io)
-        }
-        Endpoint::TcpOut(addr) => {
-            let stream = tokio::time::timeout(Duration::from_secs(2), TcpStream::connect(addr.as_str()))
-                .await
-                .map_err(|_| io(std::io::Error::new(std::io::ErrorKind::TimedOut, "connect timed out")))?
-                .map_err(io)?;
-            tcp_session(stream, &name, clock, to_core, from_core).await.map_err(io)
-        }
-        Endpoint::Serial { device, baud } => {
-            let serial = |e: serialport::Error| LinkError::Serial { endpoint: name.clone(), message: e.to_string() };
-            let mut port =
-                serialport::new(device.as_str(), *baud).timeout(Duration::from_millis(100)).open().map_err(serial)?;
-            let mut reader = port.try_clone().map_err(serial)?;
-            tracing::info!(link = %name, "autopilot link open");
-            // serialport is blocking: a thread reads (and times what it read, so that the
-            // task's scheduling does not move arrivals), the task writes.
-            let (tx, mut rx) = mpsc::channel::<std::io::Result<(u64, Vec<u8>)>>(64);
-            let reader_clock = clock.clone();
-            std::thread::spawn(move || {
-                let mut buf = vec![0u8; 1024];
-                loop {
-                    let r = match reader.read(&mut buf) {
-                        Ok(0) => continue,
-                        Ok(n) => Ok((reader_clock.now_ns(), buf[..n].to_vec())),
-                        Err(e) if e.kind() == std::io::ErrorKind::TimedOut => continue,
-                        Err(e) => Err(e),
-                    };
-                    let failed = r.is_err();
-                    if tx.blocking_send(r).is_err() || failed {
-                        return;
-                    }
-                }
-            });
-            loop {
-                tokio::select! {
-                    r = rx.recv() => match r {
-                        Some(Ok((t_ns, bytes))) => record(to_core, t_ns, bytes).await,
-                        Some(Err(e)) => return Err(io(e)),
-                        None => return Ok(()),
-                    },
-                    Some(bytes) = from_core.recv() => port.write_all(&bytes).map_err(io)?,
+            },
+            Some(bytes) = io.from_core.recv() => {
+                if let Some(p) = peer
+                    && let Err(e) = socket.send_to(&bytes, p).await
+                    && e.kind() != std::io::ErrorKind::ConnectionRefused
+                {
+                    return Err(e);
                 }
             }
         }
     }
 }
 
-async fn tcp_session(
-    stream: TcpStream,
-    name: &str,
-    clock: &Clock,
-    to_core: &mpsc::Sender<Input>,
-    from_core: &mut mpsc::Receiver<Vec<u8>>,
-) -> std::io::Result<()> {
+async fn tcp_in_session(io: &mut LinkIo, at: &NetAddress, name: &str) -> std::io::Result<()> {
+    let listener = TcpListener::bind(at.to_string()).await?;
+    tracing::info!(link = %name, local = ?listener.local_addr().ok(), "waiting for the autopilot");
+    let stream = listener.accept().await?.0;
+    tcp_stream_session(io, stream, name).await
+}
+
+async fn tcp_out_session(io: &mut LinkIo, at: &NetAddress, name: &str) -> std::io::Result<()> {
+    let stream = tokio::time::timeout(Duration::from_secs(2), TcpStream::connect(at.to_string()))
+        .await
+        .map_err(|_| std::io::Error::new(std::io::ErrorKind::TimedOut, "connect timed out"))??;
+    tcp_stream_session(io, stream, name).await
+}
+
+/// A connected TCP stream, either way it was opened.
+async fn tcp_stream_session(io: &mut LinkIo, stream: TcpStream, name: &str) -> std::io::Result<()> {
     stream.set_nodelay(true)?;
     tracing::info!(link = %name, peer = ?stream.peer_addr().ok(), "autopilot link open");
     let (mut rd, mut wr) = stream.into_split();
@@ -268,9 +269,63 @@ async fn tcp_session(
         tokio::select! {
             r = rd.read(&mut buf) => match r? {
                 0 => return Ok(()),
-                n => record(to_core, clock.now_ns(), buf[..n].to_vec()).await,
+                n => io.record(io.clock.now_ns(), buf[..n].to_vec()).await,
             },
-            Some(bytes) = from_core.recv() => wr.write_all(&bytes).await?,
+            Some(bytes) = io.from_core.recv() => wr.write_all(&bytes).await?,
+        }
+    }
+}
+
+/// serialport is blocking: a thread reads (and stamps what it read, so that the task's
+/// scheduling does not move arrivals) and another writes; the task only passes bytes between
+/// them and the channels, so that a slow port never blocks the runtime.
+async fn serial_session(io: &mut LinkIo, at: &SerialDevice, name: &str) -> Result<(), LinkError> {
+    let serial_error = |e: serialport::Error| LinkError::Serial { endpoint: name.to_string(), message: e.to_string() };
+    let mut reader = serialport::new(at.device.as_str(), at.baud)
+        .timeout(Duration::from_millis(100))
+        .open()
+        .map_err(serial_error)?;
+    let mut writer = reader.try_clone().map_err(serial_error)?;
+    tracing::info!(link = %name, "autopilot link open");
+    // Either thread's failure ends the session through the same channel.
+    let (arrived, mut arrivals) = mpsc::channel::<std::io::Result<(u64, Vec<u8>)>>(64);
+    let reader_clock = io.clock.clone();
+    let read_failed = arrived.clone();
+    std::thread::spawn(move || {
+        let mut buf = vec![0u8; 1024];
+        loop {
+            let r = match reader.read(&mut buf) {
+                Ok(0) => continue,
+                Ok(n) => Ok((reader_clock.now_ns(), buf[..n].to_vec())),
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => continue,
+                Err(e) => Err(e),
+            };
+            let failed = r.is_err();
+            if read_failed.blocking_send(r).is_err() || failed {
+                return;
+            }
+        }
+    });
+    let (to_port, mut outgoing) = mpsc::channel::<Vec<u8>>(64);
+    std::thread::spawn(move || {
+        while let Some(bytes) = outgoing.blocking_recv() {
+            if let Err(e) = writer.write_all(&bytes) {
+                let _ = arrived.blocking_send(Err(e));
+                return;
+            }
+        }
+    });
+    loop {
+        tokio::select! {
+            r = arrivals.recv() => match r {
+                Some(Ok((t_ns, bytes))) => io.record(t_ns, bytes).await,
+                Some(Err(source)) => return Err(LinkError::Io { endpoint: name.to_string(), source }),
+                None => return Ok(()),
+            },
+            Some(bytes) = io.from_core.recv() => {
+                // The writer is gone only after it failed, which `arrivals` then says.
+                let _ = to_port.send(bytes).await;
+            }
         }
     }
 }

@@ -5,6 +5,7 @@
 pub mod config;
 pub mod core;
 pub mod estimate;
+pub mod io;
 pub mod link;
 pub mod preflight;
 pub mod replay;

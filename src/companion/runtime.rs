@@ -5,21 +5,22 @@
 
 use super::config::CompanionConfig;
 use super::core::{Companion, Step};
-use super::link::{Endpoint, run_autopilot_link};
+use super::io::Input;
+use super::link::{AutopilotLink, Endpoint};
 use super::session::Notice;
 use super::sonar_client::run_sonar_client;
 use super::view::LiveView;
 use super::web;
 use crate::autopilot::output::PositionEstimate;
+use crate::clock::MonotonicClock;
 use crate::overhead::OverheadSource;
 use crate::overhead::tiles::MapTiles;
-use crate::record::{Recorder, Stream};
-use crate::slam::driver::StageClock;
+use crate::record::Recorder;
 use crate::slam::offline::OfflineRun;
 use mavlink::dialects::ardupilotmega::MavSeverity;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use thiserror::Error;
 use tokio::sync::{mpsc, watch};
 
@@ -33,33 +34,6 @@ pub enum RuntimeError {
     Core,
     #[error("map: {0}")]
     Map(#[from] crate::overhead::OverheadError),
-}
-
-/// The companion's monotonic clock: nanoseconds since the process started the runtime. Every
-/// time stamp in a live recording is on it.
-#[derive(Debug, Clone)]
-pub struct Clock(Arc<Instant>);
-
-impl Clock {
-    pub fn start() -> Self {
-        Self(Arc::new(Instant::now()))
-    }
-    pub fn now_ns(&self) -> u64 {
-        self.0.elapsed().as_nanos() as u64
-    }
-}
-
-impl StageClock for Clock {
-    fn now_s(&self) -> f64 {
-        self.now_ns() as f64 * 1e-9
-    }
-}
-
-/// What the I/O tasks hand to the core.
-#[derive(Debug)]
-pub enum Input {
-    Record { stream: Stream, t_ns: u64, bytes: Vec<u8> },
-    Tick(u64),
 }
 
 /// The core's period when nothing arrives: heartbeats, estimates at their rate, flushes.
@@ -88,7 +62,7 @@ pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Resu
         .build()
         .map_err(RuntimeError::Start)?;
     let mask = source.as_ref().map(|s| s.map.clone());
-    let clock = Clock::start();
+    let clock = MonotonicClock::start();
     let (to_core, from_io) = mpsc::channel::<Input>(4096);
     let (views, view) = watch::channel(Arc::new(LiveView::default()));
     let (to_link, from_core) = mpsc::channel::<Vec<u8>>(256);
@@ -103,8 +77,9 @@ pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Resu
             .map_err(RuntimeError::Start)?
     };
     rt.block_on(async {
-        let link =
-            tokio::spawn(run_autopilot_link(endpoint, clock.clone(), to_core.clone(), from_core, shutdown.clone()));
+        let link = tokio::spawn(
+            AutopilotLink::new(endpoint, clock.clone(), to_core.clone(), from_core, shutdown.clone()).run(),
+        );
         let sonar =
             tokio::spawn(run_sonar_client(config.sonar.clone(), clock.clone(), to_core.clone(), shutdown.clone()));
         let ticker = {
@@ -233,7 +208,7 @@ fn start_recorder(config: &CompanionConfig) -> (Option<Recorder>, Option<PathBuf
 fn core_loop(
     config: CompanionConfig,
     source: Option<OverheadSource>,
-    clock: Clock,
+    clock: MonotonicClock,
     mut from_io: mpsc::Receiver<Input>,
     to_link: mpsc::Sender<Vec<u8>>,
     views: watch::Sender<Arc<LiveView>>,

@@ -4,8 +4,8 @@
 //! reconnects when the sonar falls silent or the connection drops.
 
 use super::config::SonarConfig;
-use super::link::Backoff;
-use super::runtime::{Clock, Input};
+use super::io::{Backoff, Input};
+use crate::clock::MonotonicClock;
 use crate::record::Stream;
 use crate::sonar::M750D_DEVICE_ID;
 use crate::sonar::protocol::{Layout, SimpleFire, StatusMessage};
@@ -22,7 +22,7 @@ pub fn fire_message(config: &SonarConfig) -> Vec<u8> {
 
 pub async fn run_sonar_client(
     config: SonarConfig,
-    clock: Clock,
+    clock: MonotonicClock,
     to_core: mpsc::Sender<Input>,
     mut shutdown: watch::Receiver<bool>,
 ) {
@@ -56,7 +56,7 @@ enum ConnectionEnd {
 
 async fn connection(
     config: &SonarConfig,
-    clock: &Clock,
+    clock: &MonotonicClock,
     to_core: &mpsc::Sender<Input>,
     mut found: watch::Receiver<Option<Ipv4Addr>>,
 ) -> std::io::Result<ConnectionEnd> {
@@ -107,7 +107,12 @@ async fn connection(
 
 /// Every status datagram is passed on (recorded, and its health bits read by the core); valid
 /// ones also say where the sonar is. A bad datagram is counted and listening goes on.
-async fn listen_status(port: u16, clock: Clock, to_core: mpsc::Sender<Input>, found: watch::Sender<Option<Ipv4Addr>>) {
+async fn listen_status(
+    port: u16,
+    clock: MonotonicClock,
+    to_core: mpsc::Sender<Input>,
+    found: watch::Sender<Option<Ipv4Addr>>,
+) {
     let socket = loop {
         match UdpSocket::bind(("0.0.0.0", port)).await {
             Ok(s) => break s,

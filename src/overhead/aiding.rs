@@ -4,11 +4,12 @@
 //! SLAM; its result depends only on the query, so the thread's timing changes nothing.
 
 use super::candidate::{Fan, carve};
-use super::map::{MapConfig, MapError, OverheadMap};
+use super::map::{MapConfig, MapError};
+use super::mask::OverheadMap;
 use super::network::{NetworkConfig, NetworkError, NetworkRegistration};
 use super::registration::{AlignmentConfig, DirectRegistration, Fallback, OverheadRegistration, Rejection};
+use crate::clock::{StageClock, timed};
 use crate::geometry::{Mat3, Point2, Pose2};
-use crate::slam::driver::StageClock;
 use crate::slam::global::GlobalMeasurement;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -160,22 +161,23 @@ impl OverheadAiding {
 
     /// Carve, register, compose: the keyframe's pose in the map frame.
     pub fn measure(&self, q: &OverheadQuery) -> OverheadOutcome {
-        let now = || self.clock.now_s();
-        let t0 = now();
+        let clock = &*self.clock;
         let mut seconds = Vec::new();
         let done = |result, seconds| OverheadOutcome { key: q.key, result, seconds };
         if !q.fan.is_valid() || !q.estimate.is_finite() {
             return done(Err("no usable fan"), seconds);
         }
-        let to_sonar = self.mount.inverse();
-        let points: Vec<Point2> = q.points.iter().map(|p| to_sonar.transform_point(*p)).collect();
         let sonar_pose = q.estimate.compose(&self.mount);
-        let candidate = carve(&self.map, sonar_pose, q.fan, &points);
-        seconds.push(("carve", now() - t0));
+        let to_sonar = self.mount.inverse();
+        let (candidate, dt) = timed(clock, || {
+            let points: Vec<Point2> = q.points.iter().map(|p| to_sonar.transform_point(*p)).collect();
+            carve(&self.map, sonar_pose, q.fan, &points)
+        });
+        seconds.push(("carve", dt));
         if candidate.on_map == 0 {
             return done(Err("off the map"), seconds);
         }
-        let (r, more) = self.registration.register(&candidate, &now);
+        let (r, more) = self.registration.register(&candidate, clock);
         seconds.extend(more);
         let r = match r {
             Ok(r) => r,

@@ -2,7 +2,7 @@
 //! the current estimate and resampled to a grid in the sonar frame, with the keyframe's CFAR
 //! points rasterised on the same grid. One function for SLAM, the live runtime and training.
 
-use super::map::OverheadMap;
+use super::mask::OverheadMap;
 use crate::geometry::{Point2, Pose2};
 pub use crate::sonar::Fan;
 
@@ -146,7 +146,7 @@ impl CandidateImage {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::overhead::map::{MaskBuilder, PixelTransform};
+    use crate::overhead::mask::{MaskBuilder, PixelTransform};
     use crate::overhead::{Georeference, MaskClass};
 
     fn fan() -> Fan {

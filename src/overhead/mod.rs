@@ -8,6 +8,7 @@ pub mod candidate;
 mod georef;
 mod grid;
 pub mod map;
+pub mod mask;
 pub mod network;
 pub mod outlines;
 pub mod registration;
@@ -20,5 +21,6 @@ pub use aiding::{
 };
 pub use georef::{Georeference, UtmCoordinate, utm_forward, utm_zone};
 pub use grid::{ImageGrid, MaskClass, write_georeference_files};
-pub use map::{MapConfig, MapError, OutlineSource, OverheadMap};
+pub use map::{MapConfig, MapError, OutlineSource};
+pub use mask::OverheadMap;
 pub use relief::ReliefDisplacement;

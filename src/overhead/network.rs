@@ -9,6 +9,7 @@ use super::candidate::{CANDIDATE_COLUMNS, CANDIDATE_ROWS, CandidateImage, outlin
 use super::registration::{
     AlignmentConfig, OutlineAlignment, Outlines, OverheadRegistration, Registration, Rejection, StageSeconds,
 };
+use crate::clock::{StageClock, timed};
 use crate::geometry::{Mat3, Tangent};
 use crate::slam::projection::voxel_downsample;
 use ort::session::Session;
@@ -248,35 +249,34 @@ impl OverheadRegistration for NetworkRegistration {
     fn register(
         &self,
         candidate: &CandidateImage,
-        now: &dyn Fn() -> f64,
+        clock: &dyn StageClock,
     ) -> (Result<Registration, Rejection>, StageSeconds) {
         let mut seconds = Vec::new();
         if candidate.points.len() < self.min_sonar_points {
             return (Err("too few sonar points"), seconds);
         }
-        let t0 = now();
-        let probability = match self.network.synthesize(candidate) {
-            Ok(p) => p,
-            Err(_) => return (Err("network failed"), seconds),
-        };
-        let t1 = now();
-        seconds.push(("network", t1 - t0));
-        let synthetic: Vec<u8> = probability.iter().map(|&p| (p >= self.structure_probability) as u8).collect();
-        let source = voxel_downsample(
-            &outline_points(&candidate.grid, &synthetic, Some(&candidate.inside)),
-            self.alignment.config().voxel_size_m,
-        );
-        seconds.push(("synthetic outline", now() - t1));
-        let r = self.alignment.align(self.name(), &source, candidate, Outlines::Structure, now, &mut seconds).and_then(
-            |mut r| {
+        let (probability, dt) = timed(clock, || self.network.synthesize(candidate));
+        let Ok(probability) = probability else { return (Err("network failed"), seconds) };
+        seconds.push(("network", dt));
+        let (source, dt) = timed(clock, || {
+            let synthetic: Vec<u8> = probability.iter().map(|&p| (p >= self.structure_probability) as u8).collect();
+            voxel_downsample(
+                &outline_points(&candidate.grid, &synthetic, Some(&candidate.inside)),
+                self.alignment.config().voxel_size_m,
+            )
+        });
+        seconds.push(("synthetic outline", dt));
+        let r = self
+            .alignment
+            .align(self.name(), &source, candidate, Outlines::Structure, clock, &mut seconds)
+            .and_then(|mut r| {
                 let f = self.sigma_floor;
                 let floor = Mat3::from_diagonal(&Tangent::new(f[0] * f[0], f[1] * f[1], f[2] * f[2]));
                 let covariance =
                     (r.information + Mat3::identity() * 1e-9).try_inverse().ok_or("degenerate information")?;
                 r.information = (covariance + floor).try_inverse().ok_or("degenerate information")?;
                 Ok(r)
-            },
-        );
+            });
         (r, seconds)
     }
 }

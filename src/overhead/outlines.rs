@@ -5,7 +5,7 @@
 
 use super::georef::Georeference;
 use super::grid::MaskClass;
-use super::map::{MaskBuilder, OverheadMap, PixelTransform};
+use super::mask::{MaskBuilder, OverheadMap, PixelTransform};
 use crate::geometry::Point2;
 use geojson::{GeoJson, Geometry, GeometryValue, Position};
 use std::f64::consts::TAU;

@@ -4,6 +4,7 @@
 //! sonar's CFAR points, the paper's network (`network.rs`) the outlines of its synthetic image.
 
 use super::candidate::CandidateImage;
+use crate::clock::{StageClock, timed};
 use crate::geometry::{Mat3, Point2, Pose2, Tangent};
 use crate::slam::icp::{ConsensusGrid, GuessSearch, Icp, IcpConfig, ScanTarget, WindowScores};
 use crate::slam::pcm::CHI2_3DOF_99;
@@ -27,7 +28,7 @@ pub struct Registration {
     pub by: &'static str,
 }
 
-/// Seconds a registration spent per stage, from the caller's clock.
+/// Seconds a registration spent per stage, by the caller's clock.
 pub type StageSeconds = Vec<(&'static str, f64)>;
 
 /// The seam: registers a candidate image (which carries the keyframe's CFAR points).
@@ -36,7 +37,7 @@ pub trait OverheadRegistration: Send + Sync {
     fn register(
         &self,
         candidate: &CandidateImage,
-        now: &dyn Fn() -> f64,
+        clock: &dyn StageClock,
     ) -> (Result<Registration, Rejection>, StageSeconds);
 }
 
@@ -115,25 +116,25 @@ impl OutlineAlignment {
         source: &[Point2],
         candidate: &CandidateImage,
         outlines_of: Outlines,
-        now: &dyn Fn() -> f64,
+        clock: &dyn StageClock,
         seconds: &mut StageSeconds,
     ) -> Result<Registration, Rejection> {
         let c = &self.config;
-        let t0 = now();
-        let mut outlines = candidate.outline_points();
-        if outlines_of == Outlines::StructureAndVessels {
-            outlines.extend(candidate.vessel_outline_points());
-        }
-        let target: Vec<Point2> = voxel_downsample(&outlines, c.voxel_size_m);
-        let t1 = now();
-        seconds.push(("outline", t1 - t0));
+        let (target, dt) = timed(clock, || {
+            let mut outlines = candidate.outline_points();
+            if outlines_of == Outlines::StructureAndVessels {
+                outlines.extend(candidate.vessel_outline_points());
+            }
+            voxel_downsample(&outlines, c.voxel_size_m)
+        });
+        seconds.push(("outline", dt));
         if source.len() < c.min_source_points {
             return Err("too few synthetic outline points");
         }
         if target.len() < c.min_target_points {
             return Err("too little structure in the footprint");
         }
-        let aligned = (|| {
+        let (aligned, dt) = timed(clock, || {
             let grid = ConsensusGrid::new(&target, c.search.cell_m, c.search.consensus_distance_m)?;
             let scored = grid.score_window(source, &Pose2::IDENTITY, &c.search);
             let best = scored.best();
@@ -141,12 +142,11 @@ impl OutlineAlignment {
             let r = self.icp.align(source, &target, scored.poses[best])?;
             let rival = strongest_rival(&scored, best, &r.transform, &r.information, &c.search);
             Some((r, target, rival))
-        })();
-        let t2 = now();
-        seconds.push(("icp", t2 - t1));
+        });
+        seconds.push(("icp", dt));
         let Some((r, target, rival)) = aligned else { return Err("icp failed") };
-        let overlap = target.overlap(source, &r.transform, c.overlap_distance_m);
-        seconds.push(("overlap", now() - t2));
+        let (overlap, dt) = timed(clock, || target.overlap(source, &r.transform, c.overlap_distance_m));
+        seconds.push(("overlap", dt));
         if r.transform.translation().norm() > c.max_correction_m
             || r.transform.yaw.abs() > c.max_correction_deg.to_radians()
         {
@@ -215,13 +215,14 @@ impl OverheadRegistration for DirectRegistration {
     fn register(
         &self,
         candidate: &CandidateImage,
-        now: &dyn Fn() -> f64,
+        clock: &dyn StageClock,
     ) -> (Result<Registration, Rejection>, StageSeconds) {
         let mut seconds = Vec::new();
         if candidate.points.len() < self.alignment.config.min_source_points {
             return (Err("too few sonar points"), seconds);
         }
-        let r = self.alignment.align(self.name(), &candidate.points, candidate, Outlines::Structure, now, &mut seconds);
+        let r =
+            self.alignment.align(self.name(), &candidate.points, candidate, Outlines::Structure, clock, &mut seconds);
         let r = match r {
             Ok(r) if self.vessel_check && candidate.vessels.contains(&1) => {
                 let with = self.alignment.align(
@@ -229,7 +230,7 @@ impl OverheadRegistration for DirectRegistration {
                     &candidate.points,
                     candidate,
                     Outlines::StructureAndVessels,
-                    now,
+                    clock,
                     &mut seconds,
                 );
                 match with {
@@ -260,13 +261,13 @@ impl OverheadRegistration for Fallback {
     fn register(
         &self,
         candidate: &CandidateImage,
-        now: &dyn Fn() -> f64,
+        clock: &dyn StageClock,
     ) -> (Result<Registration, Rejection>, StageSeconds) {
-        let (r, mut seconds) = self.first.register(candidate, now);
+        let (r, mut seconds) = self.first.register(candidate, clock);
         if r.is_ok() {
             return (r, seconds);
         }
-        let (r, more) = self.then.register(candidate, now);
+        let (r, more) = self.then.register(candidate, clock);
         seconds.extend(more);
         (r, seconds)
     }
@@ -306,8 +307,9 @@ fn strongest_rival(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::clock::NoClock;
     use crate::overhead::candidate::{Fan, carve};
-    use crate::overhead::map::{MaskBuilder, PixelTransform};
+    use crate::overhead::mask::{MaskBuilder, PixelTransform};
     use crate::overhead::{Georeference, MaskClass};
 
     /// A 60 m map at 0.1 m/px, north-up about the origin, painted by `class(north, east)`.
@@ -349,7 +351,7 @@ mod tests {
     }
 
     fn register(centres: &[Point2]) -> Result<Registration, Rejection> {
-        DirectRegistration::new(AlignmentConfig::default(), true).register(&candidate(centres), &|| 0.0).0
+        DirectRegistration::new(AlignmentConfig::default(), true).register(&candidate(centres), &NoClock).0
     }
 
     /// Pilings every 1.8 m: a shift by one spacing fits as well as the truth.
@@ -410,7 +412,7 @@ mod tests {
     #[test]
     fn a_hull_that_fits_the_structure_a_berth_over_is_vetoed_by_the_vessel_the_image_shows() {
         let direct = |check: bool, c: &CandidateImage| {
-            DirectRegistration::new(AlignmentConfig::default(), check).register(c, &|| 0.0).0
+            DirectRegistration::new(AlignmentConfig::default(), check).register(c, &NoClock).0
         };
         // The structure alone takes the hull for the platform: 1.5 m south, a wrong factor.
         let fooled = direct(false, &moored_boat(true)).expect("the structure alone registers");
@@ -431,13 +433,13 @@ mod tests {
         };
         let icps = |s: &StageSeconds| s.iter().filter(|(stage, _)| *stage == "icp").count();
         // The first registers: the second is not asked.
-        let (r, seconds) = either(AlignmentConfig::default()).register(&c, &|| 0.0);
+        let (r, seconds) = either(AlignmentConfig::default()).register(&c, &NoClock);
         assert!(r.is_ok() && icps(&seconds) == 1, "{r:?} {seconds:?}");
         // The first rejects: the second's factor, with both stages' seconds.
-        let (r, seconds) = either(strict).register(&c, &|| 0.0);
+        let (r, seconds) = either(strict).register(&c, &NoClock);
         assert!(r.is_ok() && icps(&seconds) == 2, "{r:?} {seconds:?}");
         // Both reject: the second's reason.
-        let (r, _) = either(strict).register(&candidate(&lattice()), &|| 0.0);
+        let (r, _) = either(strict).register(&candidate(&lattice()), &NoClock);
         assert_eq!(r.err(), Some("ambiguous"));
     }
 }

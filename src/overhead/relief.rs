@@ -7,7 +7,7 @@
 //! ortho" step does with a surface model; a segmented single frame has only these two numbers.
 
 use super::MaskClass;
-use super::map::OverheadMap;
+use super::mask::OverheadMap;
 use crate::geometry::Point2;
 use serde::{Deserialize, Serialize};
 

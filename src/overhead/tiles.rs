@@ -3,7 +3,8 @@
 //! the overhead image where it is loaded (a PNG of at most `PHOTO_MAX_PIXELS`), else from the
 //! structure mask, which is itself tiled: a 2 km harbour is never held twice.
 
-use super::map::{MapConfig, OverheadMap, PixelTransform, is_tiff, raster_georeference};
+use super::map::{MapConfig, is_tiff, raster_georeference};
+use super::mask::{OverheadMap, PixelTransform};
 use crate::geometry::Point2;
 use std::path::Path;
 use std::sync::Arc;
@@ -112,7 +113,7 @@ fn load_photo(path: &Path, config: &MapConfig) -> Result<(image::RgbImage, Pixel
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::overhead::map::MaskBuilder;
+    use crate::overhead::mask::MaskBuilder;
     use crate::overhead::{Georeference, ImageGrid, MaskClass};
 
     fn mask() -> Arc<OverheadMap> {

@@ -6,7 +6,7 @@
 use super::cfar::{Cfar, CfarConfig};
 use super::compass::Heading;
 use super::dead_reckoning::{DeadReckoning, DeadReckoningConfig};
-use super::global::{GlobalFactorConfig, GlobalFactors, GlobalMeasurement};
+use super::global::{GlobalFactorConfig, GlobalFactors, GlobalMeasurement, InitialFix};
 use super::icp::{ConsensusGrid, GuessSearch, Icp, IcpConfig, IcpResult, ScanTarget};
 use super::pcm::{CHI2_3DOF_99, LoopCandidate, maximum_consistent_set};
 use super::pose_graph::{
@@ -14,6 +14,7 @@ use super::pose_graph::{
     RobustKernel, Values,
 };
 use super::projection::{ProjectionConfig, Projector, voxel_downsample};
+use crate::clock::StageClock;
 use crate::geometry::{Mat3, Point2, Pose2, Tangent, wrap_angle};
 use crate::sonar::{Fan, PolarImage};
 use serde::{Deserialize, Serialize};
@@ -216,21 +217,6 @@ impl Default for NoiseConfig {
     }
 }
 
-/// Where measured time comes from for the per-stage timings in reports; the algorithms never
-/// read a clock themselves.
-pub trait StageClock: Send {
-    fn now_s(&self) -> f64;
-}
-
-/// A clock that always reads 0: deterministic runs and tests.
-pub struct NoClock;
-
-impl StageClock for NoClock {
-    fn now_s(&self) -> f64 {
-        0.0
-    }
-}
-
 #[derive(Debug, Clone, PartialEq)]
 pub struct Keyframe {
     pub time: f64,
@@ -244,17 +230,6 @@ pub struct Keyframe {
     /// Its compass heading bias and its gyro bias in `Values::biases`, where the graph models them.
     pub heading_bias: Option<BiasKey>,
     pub gyro_bias: Option<BiasKey>,
-}
-
-/// Where the dive started in the map frame (NED from the map's georeference) and how well
-/// that is known: the first keyframe's prior, so that the graph lives in the map frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct InitialFix {
-    pub north_m: f64,
-    pub east_m: f64,
-    pub heading_rad: f64,
-    /// Sigmas: m, m, rad.
-    pub sigmas: [f64; 3],
 }
 
 /// A factor the driver added between keyframes, for reports and pictures.

@@ -22,6 +22,17 @@ use crate::geometry::{Mat3, Pose2, Tangent};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
+/// Where the dive started in the map frame (NED from the map's georeference) and how well
+/// that is known: the first keyframe's prior, so that the graph lives in the map frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InitialFix {
+    pub north_m: f64,
+    pub east_m: f64,
+    pub heading_rad: f64,
+    /// Sigmas: m, m, rad.
+    pub sigmas: [f64; 3],
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GlobalFactorConfig {

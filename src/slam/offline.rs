@@ -7,9 +7,11 @@
 //! the two-way travel to the set range and the transfer at 100 Mbit/s).
 
 use super::compass::{CompassHeading, CompassStats, Heading, HeadingStatus};
-use super::driver::{InitialFix, Slam, SlamConfig, StageClock};
+use super::driver::{Slam, SlamConfig};
+use super::global::InitialFix;
 use crate::autopilot::TelemetrySample;
 use crate::autopilot::intake::{AutopilotClock, MavlinkFramer, param_name, sample_of};
+use crate::clock::StageClock;
 use crate::eval::metrics::Trajectory;
 use crate::geometry::Pose2;
 use crate::overhead::{OverheadAiding, OverheadOutcome, OverheadQuery, OverheadSource, OverheadStats, OverheadWorker};
