@@ -10,7 +10,7 @@ use super::view::{self, EkfView, LiveView, OiFactorView, SonarView, StatusView, 
 use crate::autopilot::MavlinkEncoder;
 use crate::autopilot::output::PositionEstimate;
 use crate::clock::StageClock;
-use crate::geometry::{Mat3, Point2, Pose2, Tangent};
+use crate::geometry::{Mat3, Point2, Pose2};
 use crate::overhead::Georeference;
 use crate::overhead::OverheadSource;
 use crate::record::Stream;
@@ -308,24 +308,14 @@ impl Companion {
         let ts = self.feeder.time_at(t);
         let slam = &self.feeder.slam;
         let dr = slam.dead_reckoning.pose_at(ts)?;
-        let bridged = slam.dead_reckoning.bridged_s_at(ts);
         let pose = slam.estimate_at(ts)?;
-        let (base_cov, since, held) = match slam.keyframes.last() {
-            Some(kf) => (
-                self.keyframe_covariance.unwrap_or_else(|| prior_covariance(&self.config)),
-                kf.dead_reckoning.between(&dr).translation().norm(),
-                bridged - kf.bridged_s,
-            ),
-            None => (prior_covariance(&self.config), dr.translation().norm(), bridged),
+        // The last keyframe's marginal (the prior's before the first), widened by the dead
+        // reckoning since.
+        let base_cov = match slam.keyframes.last() {
+            Some(_) => self.keyframe_covariance.unwrap_or_else(|| slam.prior_covariance()),
+            None => slam.prior_covariance(),
         };
-        // Dead reckoning since the last keyframe widens the keyframe's marginal, and more so
-        // over a DVL dropout.
-        let noise = &self.config.slam.noise;
-        let s = noise.odometry_sigmas;
-        let per_keyframe = since / self.config.slam.keyframe.translation_m.max(0.1);
-        let h = noise.dropout_sigma_m(held).powi(2);
-        let growth = Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2])) * per_keyframe
-            + Mat3::from_diagonal(&Tangent::new(h, h, 0.0));
+        let growth = slam.covariance_growth(ts)?;
         // EKF3 takes the position of the point VISO_POS_X/Y names (the DVL, which shares the
         // parameters with the body odometry) and removes the lever arm itself.
         let arm = &self.config.slam.dead_reckoning;
@@ -432,9 +422,4 @@ impl Companion {
     pub fn finish(self, warnings: Vec<String>) -> OfflineRun {
         self.feeder.finish(warnings)
     }
-}
-
-fn prior_covariance(config: &CompanionConfig) -> Mat3 {
-    let s = config.map.as_ref().map_or(config.slam.noise.prior_sigmas, |m| m.initial_fix().sigmas);
-    Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2]))
 }

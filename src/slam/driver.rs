@@ -45,6 +45,16 @@ impl Default for KeyframeConfig {
     }
 }
 
+/// What a scan match must pass to become a factor: how far it may move the prediction it
+/// started from, and how much of the source it must explain.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MatchGates {
+    pub max_translation_m: f64,
+    pub max_rotation_deg: f64,
+    /// Share of source points with a target point within the overlap distance.
+    pub min_overlap: f64,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SsmConfig {
@@ -60,6 +70,16 @@ pub struct SsmConfig {
     /// Added to the scan match's own covariance (sigmas).
     pub sigmas: [f64; 3],
     pub kernel: RobustKernel,
+}
+
+impl SsmConfig {
+    pub fn gates(&self) -> MatchGates {
+        MatchGates {
+            max_translation_m: self.max_translation_m,
+            max_rotation_deg: self.max_rotation_deg,
+            min_overlap: self.min_overlap,
+        }
+    }
 }
 
 impl Default for SsmConfig {
@@ -103,6 +123,16 @@ pub struct NssmConfig {
     pub kernel: RobustKernel,
     /// ICP runs from perturbed starts whose spread is added to a loop closure's covariance.
     pub icp_restarts: usize,
+}
+
+impl NssmConfig {
+    pub fn gates(&self) -> MatchGates {
+        MatchGates {
+            max_translation_m: self.max_translation_m,
+            max_rotation_deg: self.max_rotation_deg,
+            min_overlap: self.min_overlap,
+        }
+    }
 }
 
 impl Default for NssmConfig {
@@ -397,6 +427,32 @@ impl Slam {
         Some(self.values.at(k).compose(&kf.dead_reckoning.between(&dr)))
     }
 
+    /// The first keyframe's prior covariance: the initial fix's, else the configured prior's.
+    pub fn prior_covariance(&self) -> Mat3 {
+        let s = self.initial_fix.map_or(self.config.noise.prior_sigmas, |f| f.sigmas);
+        Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2]))
+    }
+
+    /// What dead reckoning since the last keyframe (since the start before the first) adds to
+    /// the estimate's covariance at `t`: the odometry's noise per keyframe spacing travelled, and
+    /// a held velocity's over a DVL dropout.
+    pub fn covariance_growth(&self, t: f64) -> Option<Mat3> {
+        let dr = self.dead_reckoning.pose_at(t)?;
+        let bridged = self.dead_reckoning.bridged_s_at(t);
+        let (since, held) = match self.keyframes.last() {
+            Some(kf) => (kf.dead_reckoning.between(&dr).translation().norm(), bridged - kf.bridged_s),
+            None => (dr.translation().norm(), bridged),
+        };
+        let noise = &self.config.noise;
+        let s = noise.odometry_sigmas;
+        let per_keyframe = since / self.config.keyframe.translation_m.max(0.1);
+        let h = noise.dropout_sigma_m(held).powi(2);
+        Some(
+            Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2])) * per_keyframe
+                + Mat3::from_diagonal(&Tangent::new(h, h, 0.0)),
+        )
+    }
+
     /// Feeds one ping, valid at `t`. Returns the index of the keyframe it became, if any.
     pub fn add_ping(&mut self, t: f64, img: &PolarImage) -> Option<usize> {
         self.stats.pings += 1;
@@ -404,15 +460,37 @@ impl Slam {
             self.stats.pings_without_dead_reckoning += 1;
             return None;
         };
+        // Detect (CFAR) and project the ping; keep it with the last pings, placed by dead reckoning.
+        self.remember_ping(dr, img);
+        if !self.is_keyframe_due(t) {
+            return None;
+        }
+        // A keyframe: the remembered pings' points, filtered, in its own frame.
+        let k = self.push_keyframe(t, dr, img.fan());
+        // Absolute measurements (the overhead-image factors) computed since the last keyframe.
+        self.add_queued_global_measurements();
+        // Odometry, sequential scan matching (SSM), heading and gyro factors; optimise.
+        self.add_keyframe_factors(k, dr);
+        self.timed("optimize", |s| s.optimize());
+        // Loop closures (NSSM) kept by PCM; optimise again if any entered.
+        self.close_loops(k);
+        self.dead_reckoning.forget_before(t - 5.0);
+        Some(k)
+    }
+
+    /// CFAR on the ping, its detections projected to the vehicle frame, kept with the last
+    /// `aggregate_pings` pings' at their dead-reckoned poses.
+    fn remember_ping(&mut self, dr: Pose2, img: &PolarImage) {
         let detections = self.timed("cfar", |s| s.cfar.detect(img));
         let raw = self.timed("projection", |s| s.projector.points(img, &detections));
         self.recent.push_back((dr, raw));
         while self.recent.len() > self.config.keyframe.aggregate_pings.max(1) {
             self.recent.pop_front();
         }
-        if !self.is_keyframe_due(t) {
-            return None;
-        }
+    }
+
+    /// A new keyframe at `dr`: the remembered pings' points moved into its frame and filtered.
+    fn push_keyframe(&mut self, t: f64, dr: Pose2, fan: Fan) -> usize {
         let inv = dr.inverse();
         let gathered: Vec<Point2> = self
             .recent
@@ -430,27 +508,33 @@ impl Slam {
             dead_reckoning: dr,
             bridged_s,
             points,
-            fan: img.fan(),
+            fan,
             heading_bias: None,
             gyro_bias: None,
         });
         self.stats.keyframes += 1;
+        k
+    }
+
+    /// The queued absolute measurements, each gated and checked against the others; a larger
+    /// agreeing set may withdraw factors it contradicts (`GlobalFactors::proposed_revision`).
+    fn add_queued_global_measurements(&mut self) {
         for m in std::mem::take(&mut self.queued_global) {
             self.timed("global", |s| s.global.insert(m, &mut s.graph, &s.values));
             if let Some(revision) = self.global.proposed_revision(&self.values) {
                 self.timed("global", |s| s.global.revise(&revision, &mut s.graph, &mut s.values, &s.config.optimizer));
             }
         }
-        self.add_keyframe_factors(k, dr);
-        self.timed("optimize", |s| s.optimize());
+    }
+
+    /// Loop closures of keyframe `k` against older ones (NSSM, PCM); optimises if any entered.
+    fn close_loops(&mut self, k: usize) {
         if self.config.nssm.enable && k >= self.config.nssm.min_separation {
             let added = self.timed("nssm", |s| s.loop_closure(k));
             if added {
                 self.timed("optimize", |s| s.optimize());
             }
         }
-        self.dead_reckoning.forget_before(t - 5.0);
-        Some(k)
     }
 
     fn add_keyframe_factors(&mut self, k: usize, dr: Pose2) {
@@ -595,7 +679,7 @@ impl Slam {
         target: Vec<Point2>,
         guess: Pose2,
         search: &GuessSearch,
-        gates: (f64, f64, f64),
+        gates: MatchGates,
         restarts: usize,
     ) -> Result<(IcpResult, Option<Mat3>), &'static str> {
         let grid = ConsensusGrid::new(&target, search.cell_m, search.consensus_distance_m).ok_or("target too large")?;
@@ -618,10 +702,10 @@ impl Slam {
             cov / n.max(1.0)
         });
         let d = guess.between(&r.transform);
-        if d.translation().norm() > gates.0 || d.yaw.abs() > gates.1.to_radians() {
+        if d.translation().norm() > gates.max_translation_m || d.yaw.abs() > gates.max_rotation_deg.to_radians() {
             return Err("disagrees with the prediction");
         }
-        if r.overlap < gates.2 {
+        if r.overlap < gates.min_overlap {
             return Err("overlap too small");
         }
         Ok((r, spread))
@@ -639,7 +723,8 @@ impl Slam {
         if source.len() < c.min_points || target.len() < c.min_points {
             return Err("too few points");
         }
-        let gates = (c.max_translation_m + 3.0 * held_sigma_m, c.max_rotation_deg, c.min_overlap);
+        let gates = c.gates();
+        let gates = MatchGates { max_translation_m: gates.max_translation_m + 3.0 * held_sigma_m, ..gates };
         self.register(source, target, odom, &c.search, gates, 0).map(|(r, _)| r)
     }
 
@@ -671,8 +756,7 @@ impl Slam {
             return reject(self, "too few points");
         }
         let guess = self.values.at(j).between(&self.values.at(k));
-        let gates = (c.max_translation_m, c.max_rotation_deg, c.min_overlap);
-        let (r, spread) = match self.register(&source, target, guess, &c.search, gates, c.icp_restarts) {
+        let (r, spread) = match self.register(&source, target, guess, &c.search, c.gates(), c.icp_restarts) {
             Ok(r) => r,
             Err(why) => return reject(self, why),
         };
