@@ -31,6 +31,7 @@ pub struct AutopilotConfig {
     pub component_id: u8,
     /// Which SCALED_PRESSUREn carries the depth sensor (the Bar30 is usually the second baro).
     pub pressure_instance: u8,
+    /// kg/m^3 (1025 sea water, 997 fresh): depth from pressure.
     pub water_density: f64,
     /// Air pressure at the surface, Pa: depth = (pressure - this) / (density g).
     pub surface_pressure_pa: f64,
@@ -79,18 +80,22 @@ pub enum PingRate {
 pub struct SonarConfig {
     /// The sonar's IPv4 address, or "auto" to take it from its status broadcasts.
     pub address: String,
+    /// The Oculus's TCP data port (52100) and the UDP port its status broadcasts reach (52102).
     pub data_port: u16,
     pub status_port: u16,
     /// 1 = 750 kHz (130 deg), 2 = 1.2 MHz.
     pub master_mode: u8,
+    /// The range asked of the sonar, metres, and its gain, percent.
     pub range_m: f64,
     pub gain_percent: f64,
     /// Gamma x 255.
     pub gamma: u8,
     pub ping_rate: PingRate,
+    /// 256 or 512 beams across the fan.
     pub beams: u16,
     /// 0: the sonar computes it from the salinity.
     pub speed_of_sound_mps: f64,
+    /// Parts per thousand (35 sea water, 0 fresh).
     pub salinity_ppt: f64,
     /// Re-send the fire message at least this often (the device's keep-alive).
     pub keepalive_s: f64,
@@ -156,7 +161,9 @@ pub enum OutputMessage {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OutputConfig {
+    /// VISION_POSITION_ESTIMATE or ODOMETRY (with the DVL's velocity).
     pub message: OutputMessage,
+    /// Estimates a second at least (pings send theirs at once; ticks fill in between).
     pub rate_hz: f64,
     /// A correction larger than this is sent as a reset (reset_counter incremented).
     pub reset_distance_m: f64,
@@ -173,7 +180,9 @@ impl Default for OutputConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RecorderConfig {
+    /// Where each run's recording (`oislam-<unix time>.oisrec`) is written.
     pub directory: String,
+    /// At most this long (s) of records may sit unwritten: what a power cut loses.
     pub flush_interval_s: f64,
 }
 
@@ -186,14 +195,21 @@ impl Default for RecorderConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct CompanionConfig {
+    /// The MAVLink link to ArduSub and what is asked of it.
     pub autopilot: AutopilotConfig,
+    /// The Oculus: where it is and how it is fired.
     pub sonar: SonarConfig,
+    /// Where the sonar sits on the vehicle (the SLAM's projection takes it from here).
     pub mounting: crate::sim::sonar::SonarMounting,
+    /// The harbour's overhead map, georeference and initial fix: none, and the SLAM runs in
+    /// its own frame without overhead-image factors.
     pub map: Option<MapConfig>,
+    /// What goes to EKF3, how often, and when a correction is a reset.
     pub output: OutputConfig,
     pub recorder: RecorderConfig,
     /// The pilot's web page (`oislam run --http` overrides the address).
     pub http: super::web::HttpConfig,
+    /// Every SLAM parameter (`[slam.*]`), as `oislam slam --config` takes them.
     pub slam: SlamConfig,
 }
 

@@ -48,21 +48,37 @@ struct SonarHealth {
     transmit_failure: bool,
 }
 
+/// The companion between its sockets: one per process, owned by the core thread (live) or the
+/// replay loop. Everything it knows arrives through [`Companion::on_record`] and
+/// [`Companion::on_tick`]; everything it says goes out in the returned [`Step`].
 pub struct Companion {
+    /// The records' one way into SLAM: framing, the autopilot's clock, dead reckoning, the
+    /// compass, the driver and the overhead-image worker.
     feeder: Feeder,
+    /// The autopilot as a peer: its identity, heartbeats, stream requests, the EKF origin,
+    /// the preflight check, the operator's messages (STATUSTEXT).
     pub session: AutopilotSession,
+    /// The gate in front of EKF3: rate, NaN, jumps held or sent as resets.
     estimates: EstimateStream,
+    /// MAVLink 2 framing (signed when the configuration holds a key) of what goes out.
     encoder: MavlinkEncoder,
     config: CompanionConfig,
+    /// The map's georeference: the SLAM frame's origin, to move estimates into the EKF's.
     map: Option<Georeference>,
+    /// From the configured pressure sensor, metres; the estimate's depth.
     depth: Option<f64>,
+    /// ATTITUDE's roll and pitch, passed through in the estimate.
     attitude: (f64, f64),
+    /// The latest keyframe's marginal covariance, recomputed when a keyframe is made.
     keyframe_covariance: Option<Mat3>,
+    /// The sonar's pings and status, for the operator's messages and the page.
     sonar: SonarHealth,
+    /// When the DVL last reported (companion seconds), and whether its silence was told.
     last_dvl: Option<f64>,
     /// The DVL's last velocity (forward, starboard, down), for ODOMETRY.
     body_velocity: [f64; 3],
     dvl_degraded: bool,
+    /// When the last estimate went out, and the latest time seen (records and ticks).
     last_estimate: Option<f64>,
     now: f64,
     /// What the web view shows of the estimates: their track and their recent times.

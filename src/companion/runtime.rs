@@ -1,7 +1,28 @@
-//! `oislam run`: tokio tasks for the autopilot link, the sonar client and a 50 Hz ticker feed
-//! one bounded channel; the core (recorder, SLAM, session, estimate gate) runs on its own
-//! thread and answers through a bounded channel to the link. SIGINT or SIGTERM stops the tasks,
-//! after which the core drains what is queued, closes the recording and writes its last state.
+//! `oislam run`: who owns what, what goes where, and how it stops.
+//!
+//! ```text
+//!  autopilot link task ──┐  Input::Record (MAVLink bytes)          ┌──► bytes to the autopilot
+//!  (link.rs: the socket) │                                         │    (bounded, 256; dropped
+//!  sonar client task ────┼─► one bounded channel (4096) ─► core ───┘     and counted when full)
+//!  (sonar_client.rs)     │  Input::Record (Oculus bytes)   thread  ───► LiveView (watch) ─► web task
+//!  ticker task (50 Hz) ──┘  Input::Tick                    (core.rs: recorder, SLAM,
+//!                                                           session, estimate gate)
+//! ```
+//!
+//! - The **autopilot link** task owns the MAVLink transport; it stamps every read on the
+//!   monotonic clock, hands it to the core as a record and writes what the core answers.
+//! - The **sonar client** task owns the Oculus's UDP status socket and TCP data connection; it
+//!   hands every byte to the core and keeps the device firing.
+//! - The **ticker** sends the core the time 50 times a second: heartbeats, requests and the
+//!   estimates' rate do not wait for data.
+//! - The **core** thread owns the recorder and the [`Companion`]: it records each input before
+//!   it parses it, answers the autopilot through the link's channel and publishes a snapshot for
+//!   the page. It is a plain thread, so that a keyframe's optimisation never stalls the I/O.
+//! - The **web** task serves the page from the latest snapshot; it changes nothing.
+//!
+//! SIGINT or SIGTERM (or `stop`) turns the shutdown signal: each task returns at its next
+//! await, the channel to the core closes, and the core drains what is queued, closes the
+//! recording and writes its last state.
 
 use super::config::CompanionConfig;
 use super::core::{Companion, Step};

@@ -106,14 +106,19 @@ pub struct TimesyncEstimate {
     pub round_trip_ns: i64,
 }
 
+/// The session with one autopilot: owned by the [`Companion`](super::core::Companion), told
+/// every message that arrived and asked, at every step, what is due to go out.
 pub struct AutopilotSession {
     config: AutopilotConfig,
     /// The map origin we would set, if there is a map.
     map_origin: Option<Georeference>,
+    /// The autopilot found by its heartbeat, and whether its heartbeat has since stopped.
     pub autopilot: Option<AutopilotInfo>,
     lost: bool,
+    /// The last boot time seen: one that goes back is a reboot (origin and streams again).
     last_boot_ms: Option<u32>,
     origin: OriginState,
+    /// The streams asked for with MAV_CMD_SET_MESSAGE_INTERVAL, and how fast they came.
     pub streams: Vec<RequestedStream>,
     /// Fed from a recording: what goes out reaches no autopilot, so slow streams are not asked
     /// for again (another program may have recorded the log at its own rates), and there is no
@@ -124,15 +129,21 @@ pub struct AutopilotSession {
     text_id: u16,
     /// The configured DVL position (x, y), which VISO_POS_X/Y must match.
     pub lever_arm: (f64, f64),
+    /// When the next heartbeat, stream-rate check and TIMESYNC request are due.
     next_heartbeat: f64,
     next_rate_check: f64,
     next_timesync: f64,
+    /// Our TIMESYNC request in flight (its ts1), and what the answers gave.
     pending_timesync: Option<i64>,
     pub timesync: TimesyncEstimate,
+    /// Answers owed to the autopilot (its TIMESYNC requests), sent at the next poll.
     replies: Vec<mav::MavMessage>,
+    /// Notices for the operator, sent as STATUSTEXT at most one a second, and what was sent in
+    /// the last [`STATUS_REPEAT_S`] (not repeated).
     operator: VecDeque<Notice>,
     last_status: Option<f64>,
     recent_texts: VecDeque<(f64, String)>,
+    /// Every notice (operator's and log's) since the caller last took them.
     pub notices: Vec<Notice>,
     /// What the operator was told last, oldest first.
     pub told: VecDeque<String>,

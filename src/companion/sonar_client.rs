@@ -20,6 +20,13 @@ pub fn fire_message(config: &SonarConfig) -> Vec<u8> {
     SimpleFire::new(config.fire(), Layout::V2, M750D_DEVICE_ID).encode()
 }
 
+/// The sonar client task. It owns two sockets: the UDP status port, which a child task listens
+/// on for the whole run (every datagram goes to the core as a record; a valid one also says
+/// where the sonar is), and the TCP data connection, opened to the configured address or to
+/// the one the broadcasts give. Everything received goes to the core unparsed; the fire message
+/// goes out on connecting and again as the keep-alive. A connection that ends (closed, silent
+/// past `silence_timeout_s`, an error) is reopened: at once after a silence, after the back-off
+/// otherwise. Shutdown ends the task at its next await; the status listener is aborted with it.
 pub async fn run_sonar_client(
     config: SonarConfig,
     clock: MonotonicClock,
@@ -49,11 +56,17 @@ pub async fn run_sonar_client(
     status.abort();
 }
 
+/// How a data connection ended without an error.
 enum ConnectionEnd {
+    /// Nothing arrived for this many seconds: the sonar stopped pinging or the link hangs.
     Silent(f64),
+    /// The sonar closed the connection.
     Closed,
 }
 
+/// One data connection: the sonar's address (configured, or from the status broadcasts when
+/// `address` is not an IP), the connect (2 s at most), the fire, then bytes to the core until
+/// it ends. The keep-alive tick doubles as the silence check.
 async fn connection(
     config: &SonarConfig,
     clock: &MonotonicClock,

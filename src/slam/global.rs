@@ -10,11 +10,11 @@
 //! of structure) is pooled: only the mean of two that agree enters.
 //!
 //! The gate trusts the estimate, so factors accepted wrongly (a pair one pier finger off that
-//! happened to agree, or a few turned by 2-3 deg) move it and then shut the right ones out. The right ones still agree with
-//! each other: once enough measurements outside the gate agree, and accepted factors contradict
-//! them, the graph is asked without those factors (`Revision`). Where the gate then lets the
-//! newcomers in, the contradicted factors are withdrawn; a wrong map's measurements contradict
-//! no factor, only the estimate, and never get this far.
+//! happened to agree, or a few turned by 2-3 deg) move it and then shut the right ones out. The
+//! right ones still agree with each other: once enough measurements outside the gate agree, and
+//! accepted factors contradict them, the graph is asked without those factors (`Revision`).
+//! Where the gate then lets the newcomers in, the contradicted factors are withdrawn; a wrong
+//! map's measurements contradict no factor, only the estimate, and never get this far.
 
 use super::pcm::{CHI2_3DOF_99, maximum_clique};
 use super::pose_graph::{Factor, LmParams, NoiseModel, PoseGraph, RobustKernel, Values};

@@ -349,7 +349,6 @@ impl Feeder {
     /// the MAVLink messages it held.
     pub fn feed(&mut self, stream: Stream, t_ns: u64, payload: &[u8]) -> Fed {
         let mut fed = Fed::default();
-        let made = &mut fed.keyframes;
         if t_ns < self.last {
             self.backwards += 1;
         }
@@ -360,86 +359,14 @@ impl Feeder {
             Stream::Mavlink => {
                 self.mavlink.push(payload);
                 while let Some((header, m)) = self.mavlink.next_message() {
-                    let link = self.sequences.observe(&header);
-                    match sample_of(&m) {
-                        Some(TelemetrySample::Dvl(_)) if link == LinkEvent::Repeat => self.dvl_repeats += 1,
-                        Some(TelemetrySample::Dvl(_)) if link == LinkEvent::Late => self.dvl_late += 1,
-                        Some(TelemetrySample::Attitude(a)) => {
-                            let t = self.clock.observe(a.time_boot_s, arrival);
-                            let heading = self.compass.add_attitude(a.time_boot_s, a.roll, a.pitch, a.yaw, a.yaw_rate);
-                            let arrived = match (heading, self.compass.integrated_yaw()) {
-                                (Some(heading), _) => Some(Arrived::Attitude { t, heading, yaw_rate: a.yaw_rate }),
-                                (None, Some(integrated)) if a.yaw.is_finite() && a.yaw_rate.is_finite() => {
-                                    Some(Arrived::SettlingAttitude {
-                                        t,
-                                        time_boot_s: a.time_boot_s,
-                                        integrated,
-                                        yaw: a.yaw,
-                                        yaw_rate: a.yaw_rate,
-                                    })
-                                }
-                                (None, _) => None,
-                            };
-                            if let Some(arrived) = arrived {
-                                self.dead_reckon(arrived, made);
-                            }
-                        }
-                        Some(TelemetrySample::RawImu(m)) => self.compass.add_raw_imu(&m),
-                        Some(TelemetrySample::Imu(m)) => self.compass.add_imu(&m),
-                        Some(TelemetrySample::Dvl(d)) => {
-                            // Reports lost on the link took their displacement with them: the
-                            // vehicle is taken to have kept this report's velocity over them.
-                            let n = match link {
-                                LinkEvent::Lost(k) if k <= MAX_BRIDGED_REPORTS => {
-                                    self.dvl_bridged += k as u64;
-                                    1.0 + k as f64
-                                }
-                                _ => 1.0,
-                            };
-                            let delta = [d.position_delta[0] * n, d.position_delta[1] * n];
-                            self.dvl_elapsed_s += (d.dt_s * n).max(0.0);
-                            let arrived = self.clock.at(arrival);
-                            let t = self.dvl_clock.time(self.dvl_elapsed_s, arrived);
-                            self.dead_reckon(Arrived::Dvl { t, dt: d.dt_s * n, delta }, made);
-                        }
-                        _ => match &m {
-                            MavMessage::VISION_SPEED_ESTIMATE(v) => {
-                                let t = self.clock.at(arrival);
-                                self.speed_estimate(t, [v.x as f64, v.y as f64], made);
-                            }
-                            // The preflight check asks for it: the compass's declination.
-                            MavMessage::PARAM_VALUE(p) if param_name(p) == "COMPASS_DEC" => {
-                                self.compass.set_autopilot_declination(p.param_value as f64)
-                            }
-                            _ => {}
-                        },
-                    }
+                    self.take_message(&header, &m, arrival, &mut fed.keyframes);
                     fed.messages.push((header, m));
-                    self.release_pings(made, false);
+                    self.release_pings(&mut fed.keyframes, false);
                 }
             }
             Stream::OculusTcp => {
                 self.oculus.push(payload);
-                loop {
-                    match self.oculus.next_frame() {
-                        Ok(Some(frame)) => match Message::decode(&frame) {
-                            Ok(Message::SimplePing(p)) => {
-                                self.pings += 1;
-                                let img = PolarImage::from(&*p);
-                                let c = if p.speed_of_sound_used > 0.0 { p.speed_of_sound_used } else { 1500.0 };
-                                let arrived = self.clock.at(arrival)
-                                    - 2.0 * img.max_range() / c
-                                    - frame.len() as f64 * ETHERNET_S_PER_BYTE;
-                                let t = self.ping_clock.time(p.ping_start_time, arrived);
-                                self.dead_reckon(Arrived::Ping { t, img }, made);
-                            }
-                            Ok(_) => {}
-                            Err(_) => self.bad_pings += 1,
-                        },
-                        Ok(None) => break,
-                        Err(_) => self.bad_pings += 1,
-                    }
-                }
+                self.take_pings(arrival, &mut fed.keyframes);
             }
             Stream::GroundTruth => {
                 let t = self.clock.at(arrival);
@@ -452,6 +379,84 @@ impl Feeder {
             Stream::OculusStatus => {}
         }
         fed
+    }
+
+    /// One MAVLink message that arrived at `arrival`: attitude, IMU and DVL to the compass and
+    /// dead reckoning, the declination to the compass.
+    fn take_message(&mut self, header: &MavHeader, m: &MavMessage, arrival: f64, made: &mut Vec<usize>) {
+        let link = self.sequences.observe(header);
+        match sample_of(m) {
+            Some(TelemetrySample::Dvl(_)) if link == LinkEvent::Repeat => self.dvl_repeats += 1,
+            Some(TelemetrySample::Dvl(_)) if link == LinkEvent::Late => self.dvl_late += 1,
+            Some(TelemetrySample::Attitude(a)) => {
+                let t = self.clock.observe(a.time_boot_s, arrival);
+                let heading = self.compass.add_attitude(a.time_boot_s, a.roll, a.pitch, a.yaw, a.yaw_rate);
+                let arrived = match (heading, self.compass.integrated_yaw()) {
+                    (Some(heading), _) => Some(Arrived::Attitude { t, heading, yaw_rate: a.yaw_rate }),
+                    (None, Some(integrated)) if a.yaw.is_finite() && a.yaw_rate.is_finite() => {
+                        let (time_boot_s, yaw, yaw_rate) = (a.time_boot_s, a.yaw, a.yaw_rate);
+                        Some(Arrived::SettlingAttitude { t, time_boot_s, integrated, yaw, yaw_rate })
+                    }
+                    (None, _) => None,
+                };
+                if let Some(arrived) = arrived {
+                    self.dead_reckon(arrived, made);
+                }
+            }
+            Some(TelemetrySample::RawImu(m)) => self.compass.add_raw_imu(&m),
+            Some(TelemetrySample::Imu(m)) => self.compass.add_imu(&m),
+            Some(TelemetrySample::Dvl(d)) => {
+                // Reports lost on the link took their displacement with them: the vehicle is
+                // taken to have kept this report's velocity over them.
+                let n = match link {
+                    LinkEvent::Lost(k) if k <= MAX_BRIDGED_REPORTS => {
+                        self.dvl_bridged += k as u64;
+                        1.0 + k as f64
+                    }
+                    _ => 1.0,
+                };
+                let delta = [d.position_delta[0] * n, d.position_delta[1] * n];
+                self.dvl_elapsed_s += (d.dt_s * n).max(0.0);
+                let arrived = self.clock.at(arrival);
+                let t = self.dvl_clock.time(self.dvl_elapsed_s, arrived);
+                self.dead_reckon(Arrived::Dvl { t, dt: d.dt_s * n, delta }, made);
+            }
+            _ => match m {
+                MavMessage::VISION_SPEED_ESTIMATE(v) => {
+                    let t = self.clock.at(arrival);
+                    self.speed_estimate(t, [v.x as f64, v.y as f64], made);
+                }
+                // The preflight check asks for it: the compass's declination.
+                MavMessage::PARAM_VALUE(p) if param_name(p) == "COMPASS_DEC" => {
+                    self.compass.set_autopilot_declination(p.param_value as f64)
+                }
+                _ => {}
+            },
+        }
+    }
+
+    /// The pings framed so far from the Oculus's bytes, timed at their transmission.
+    fn take_pings(&mut self, arrival: f64, made: &mut Vec<usize>) {
+        loop {
+            match self.oculus.next_frame() {
+                Ok(Some(frame)) => match Message::decode(&frame) {
+                    Ok(Message::SimplePing(p)) => {
+                        self.pings += 1;
+                        let img = PolarImage::from(&*p);
+                        let c = if p.speed_of_sound_used > 0.0 { p.speed_of_sound_used } else { 1500.0 };
+                        let arrived = self.clock.at(arrival)
+                            - 2.0 * img.max_range() / c
+                            - frame.len() as f64 * ETHERNET_S_PER_BYTE;
+                        let t = self.ping_clock.time(p.ping_start_time, arrived);
+                        self.dead_reckon(Arrived::Ping { t, img }, made);
+                    }
+                    Ok(_) => {}
+                    Err(_) => self.bad_pings += 1,
+                },
+                Ok(None) => break,
+                Err(_) => self.bad_pings += 1,
+            }
+        }
     }
 
     /// Hands the driver the waiting pings whose time the dead reckoning covers, has passed by

@@ -1,0 +1,119 @@
+//! `oislam demo`: the simulated harbour mission, proposed against baseline.
+
+use super::map::{load_map, map_aiding};
+use super::sim::simulate;
+use super::slam::run_slam;
+use anyhow::{Context, Result};
+use oislam::eval::metrics::evaluate_laps;
+use oislam::eval::pictures::{Track, overlay_picture, save_png};
+use oislam::overhead::RegistrationKind;
+use oislam::sim::{resolve_trajectory, resolve_world};
+use oislam::slam::driver::{Link, SlamConfig};
+use oislam::slam::offline::OfflineRun;
+use oislam::slam::report::write_outputs;
+use std::path::Path;
+
+/// The main job on the built-in default: simulate the two fly-throughs of `val-marina` (or the
+/// long-distance mission), run the proposed method (overhead-image factors) and the baseline
+/// (the same SLAM without them, anchored at the same initial fix) on the same recordings,
+/// print the paper's Table I and draw each mission's overlay.
+pub fn demo(out: &Path, long: bool, seed: u64, registration: RegistrationKind) -> Result<()> {
+    let missions: &[(&str, &str)] = if long {
+        &[("val-loop", "long-distance")]
+    } else {
+        &[("val-marina", "fly-through-lr"), ("val-marina", "fly-through-rl")]
+    };
+    let mut config = SlamConfig::default();
+    config.overhead.registration = registration;
+    let mut rows = Vec::new();
+    let mut lap_tables = Vec::new();
+    for (world_name, trajectory) in missions {
+        let dir = out.join(trajectory);
+        simulate(world_name, trajectory, seed, None, 0.1, &dir)?;
+        let map = load_map(&dir.join("map.toml"))?;
+        let recording = dir.join("mission.oisrec");
+        let mut reports = Vec::new();
+        for (name, oi) in [("proposed", true), ("baseline", false)] {
+            let aiding = map_aiding(&map, oi.then_some(&config.overhead))?;
+            let (run, rep) = run_slam(&recording, config.clone(), Some(aiding))?;
+            let slam_out = dir.join(name);
+            write_outputs(&run, &config, &rep, &slam_out).with_context(|| format!("writing {}", slam_out.display()))?;
+            std::fs::write(dir.join(format!("{name}.tum")), run.keyframe_trajectory().to_tum(0.0))?;
+            reports.push((run, rep));
+        }
+        let world = resolve_world(world_name)?;
+        let (proposed, baseline) = (&reports[0].0, &reports[1].0);
+        let (kp, kb) = (proposed.keyframe_trajectory(), baseline.keyframe_trajectory());
+        let mut lines: Vec<_> = proposed
+            .slam
+            .global
+            .accepted
+            .iter()
+            .map(|m| (m.pose.translation(), proposed.slam.values.at(m.key).translation(), [255, 0, 255]))
+            .collect();
+        lines.extend(proposed.slam.links.iter().filter_map(|l| match l {
+            Link::Loop { from, to } => {
+                Some((kp.poses[*from].translation(), kp.poses[*to].translation(), [255, 140, 0]))
+            }
+            _ => None,
+        }));
+        let tracks =
+            [Track { trajectory: &kb, colour: [255, 60, 60] }, Track { trajectory: &kp, colour: [255, 220, 0] }];
+        let img = overlay_picture(&world, 0.2, &proposed.truth, &tracks, &proposed.slam.map_points(), &lines);
+        save_png(&img, &dir.join("overlay.png"))?;
+        let laps = resolve_trajectory(trajectory, &world, seed)?.loops as usize;
+        if laps > 1 {
+            let per = |run: &OfflineRun| evaluate_laps(&run.keyframe_trajectory(), &run.truth, laps);
+            let (lp, lb) = (per(proposed)?, per(baseline)?);
+            let mut csv =
+                String::from("lap,keyframes,proposed_mae_m,baseline_mae_m,proposed_map_mae_m,baseline_map_mae_m\n");
+            for (p, b) in lp.iter().zip(&lb) {
+                csv += &format!(
+                    "{},{},{:.3},{:.3},{:.3},{:.3}\n",
+                    p.lap + 1,
+                    p.matched,
+                    p.position_mae_m,
+                    b.position_mae_m,
+                    p.map_position_mae_m,
+                    b.map_position_mae_m
+                );
+            }
+            std::fs::write(dir.join("laps.csv"), &csv)?;
+            lap_tables.push((trajectory.to_string(), csv));
+        }
+        rows.push((trajectory.to_string(), reports.into_iter().map(|(_, r)| r).collect::<Vec<_>>()));
+    }
+    println!();
+    println!(
+        "{:<16} {:<9} {:>9} {:>9} {:>10} {:>10} {:>12}",
+        "mission", "method", "MAE m", "RMSE m", "MAE deg", "RMSE deg", "map MAE m"
+    );
+    for (mission, reps) in &rows {
+        for (name, r) in ["proposed", "baseline"].iter().zip(reps) {
+            let (Some(m), Some(a)) = (&r.slam_metrics, &r.slam_absolute_metrics) else { continue };
+            println!(
+                "{mission:<16} {name:<9} {:>9.3} {:>9.3} {:>10.2} {:>10.2} {:>12.3}",
+                m.position_mae_m, m.position_rmse_m, m.yaw_mae_deg, m.yaw_rmse_deg, a.position_mae_m
+            );
+        }
+    }
+    for (mission, csv) in &lap_tables {
+        println!("\n{mission}, lap by lap (MAE m relative to the first keyframe, then in the map frame):");
+        println!(
+            "{:>4} {:>10} {:>10} {:>10} {:>14} {:>14}",
+            "lap", "keyframes", "proposed", "baseline", "proposed map", "baseline map"
+        );
+        for line in csv.lines().skip(1) {
+            let f: Vec<&str> = line.split(',').collect();
+            println!("{:>4} {:>10} {:>10} {:>10} {:>14} {:>14}", f[0], f[1], f[2], f[3], f[4], f[5]);
+        }
+    }
+    println!(
+        "errors relative to the first keyframe (the paper's Table I) and in the map frame; in each mission folder: \
+         proposed.tum, baseline.tum, ground_truth.tum, overlay.png (green truth, yellow proposed, red baseline, \
+         cyan sonar map, magenta overhead-image factors from the measured pose to the estimate, orange loop closures, \
+         white bar 10 m) under {}",
+        out.display()
+    );
+    Ok(())
+}
