@@ -36,10 +36,10 @@ fn main() {
     let mount = Pose2::new(p.sonar_x_m, p.sonar_y_m, p.sonar_yaw_deg.to_radians());
     // The SLAM frame starts at the true start; put it in the map frame with the truth's first pose.
     let run = feeder.finish(Vec::new());
-    let to_map = run.truth.poses[0].compose(&run.slam.values.at(0).inverse());
+    let to_map = run.truth.poses[0].compose(&run.slam.values().at(0).inverse());
     println!(
         "overhead-image factor step ({} keyframes x 5; map of {} x {} px built in {load_ms:.0} ms)",
-        run.slam.keyframes.len(),
+        run.slam.keyframes().len(),
         ov.grid.width,
         ov.grid.height
     );
@@ -56,10 +56,10 @@ fn main() {
         let aiding = OverheadAiding::new(source, mount, Box::new(MonotonicClock::start()));
         let (mut totals, mut shares, mut registered) = (Vec::new(), BTreeMap::<&str, f64>::new(), 0);
         for round in 0..5 {
-            for (k, kf) in run.slam.keyframes.iter().enumerate() {
+            for (k, kf) in run.slam.keyframes().iter().enumerate() {
                 let q = OverheadQuery {
                     key: k,
-                    estimate: to_map.compose(&run.slam.values.at(k)),
+                    estimate: to_map.compose(&run.slam.values().at(k)),
                     points: kf.points.clone(),
                     fan: kf.fan,
                 };

@@ -32,7 +32,7 @@ fn keyframes(arrivals: &[&Arrival]) -> Vec<(f64, Pose2, Pose2)> {
         f.feed(a.stream, a.t_ns, &a.bytes);
     }
     let run = f.finish(Vec::new());
-    run.slam.keyframes.iter().enumerate().map(|(i, k)| (k.time, k.dead_reckoning, run.slam.values.at(i))).collect()
+    run.slam.keyframes().iter().enumerate().map(|(i, k)| (k.time, k.dead_reckoning, run.slam.values().at(i))).collect()
 }
 
 /// `arrivals` with the records of `stream` handed over after everything else of the next

@@ -92,7 +92,7 @@ fn check_no_worse(name: &str, mask: Arc<OverheadMap>, m: &Mission, bound: f64) {
 
 fn no_worse(name: &str, run: &OfflineRun, m: &Mission, bound: f64) {
     let a = absolute(run);
-    let g = &run.slam.global.stats;
+    let g = &run.slam.global().stats;
     eprintln!(
         "{name}: map-frame MAE {:.3} m (baseline {:.3} m); OI accepted {}, rejected {:?}, registrations {:?}",
         a.position_mae_m,
@@ -115,7 +115,7 @@ fn the_right_map_brings_the_map_frame_error_well_below_the_baseline() {
     for (by, registration) in registrations() {
         let r = run_with(m, Some(m.mask.clone()), registration.clone());
         let a = absolute(&r);
-        let g = &r.slam.global.stats;
+        let g = &r.slam.global().stats;
         eprintln!(
             "right map, {by}: map-frame MAE {:.3} m, baseline {:.3} m; OI accepted {} of {} received",
             a.position_mae_m, m.baseline.position_mae_m, g.accepted, g.received
@@ -143,7 +143,7 @@ fn the_shipped_network_brings_the_map_frame_error_well_below_the_baseline() {
     let m = mission();
     let r = run_with(m, Some(m.mask.clone()), registration.clone());
     let a = absolute(&r);
-    let g = &r.slam.global.stats;
+    let g = &r.slam.global().stats;
     eprintln!(
         "network: map-frame MAE {:.3} m, baseline {:.3} m; OI accepted {} of {} received; registrations {:?}",
         a.position_mae_m,

@@ -97,7 +97,7 @@ fn run(arrivals: &[Arrival], name: &str) -> OfflineRun {
 }
 
 fn finite(run: &OfflineRun) -> bool {
-    run.slam.values.poses.iter().all(|p| p.is_finite()) && run.dead_reckoning.poses.iter().all(|p| p.is_finite())
+    run.slam.values().poses.iter().all(|p| p.is_finite()) && run.dead_reckoning.poses.iter().all(|p| p.is_finite())
 }
 
 /// Rewrites the MAVLink samples of a mission through `edit` (None drops the sample).
@@ -126,15 +126,15 @@ fn the_baseline_is_deterministic_and_beats_dead_reckoning_up_a_channel() {
     let arrivals = short_mission(3);
     let a = run(&arrivals, "a");
     let b = run(&arrivals, "b");
-    assert_eq!(a.slam.values, b.slam.values);
-    assert!(a.slam.keyframes.len() > 20);
-    assert!(a.slam.stats.ssm_accepted > 5, "{:?}", a.slam.stats);
+    assert_eq!(a.slam.values(), b.slam.values());
+    assert!(a.slam.keyframes().len() > 20);
+    assert!(a.slam.stats().ssm_accepted > 5, "{:?}", a.slam.stats());
     // The estimate between keyframes (last keyframe plus dead reckoning since) and the newest
     // keyframe's marginal covariance, as the runtime will send them to the autopilot.
     let mut a = a;
-    let last = a.slam.keyframes.last().unwrap().time;
+    let last = a.slam.keyframes().last().unwrap().time;
     let now = a.slam.estimate_at(last + 1.0).unwrap();
-    assert!(now.translation().distance(a.slam.values.at(a.slam.keyframes.len() - 1).translation()) < 2.0);
+    assert!(now.translation().distance(a.slam.values().at(a.slam.keyframes().len() - 1).translation()) < 2.0);
     let cov = a.slam.latest_covariance().unwrap();
     assert!(cov[(0, 0)] > 0.0 && cov[(1, 1)] > 0.0 && cov[(2, 2)] > 0.0 && cov.iter().all(|v| v.is_finite()), "{cov}");
     let dr = oislam::eval::metrics::evaluate(&a.dead_reckoning_at_keyframes(), &a.truth).unwrap();
@@ -151,7 +151,7 @@ fn bad_input_gives_warnings_and_a_sensible_result() {
     let no_sonar: Vec<Arrival> = arrivals.iter().filter(|a| a.stream != Stream::OculusTcp).cloned().collect();
     let r = run(&no_sonar, "nosonar");
     assert!(r.warnings.iter().any(|w| w.contains("no sonar")), "{:?}", r.warnings);
-    assert!(r.slam.keyframes.is_empty() && r.dead_reckoning.len() > 100 && finite(&r));
+    assert!(r.slam.keyframes().is_empty() && r.dead_reckoning.len() > 100 && finite(&r));
 
     // The DVL silent for a minute: the report after the gap covers it, as the DVL's own
     // interval field does.
@@ -192,7 +192,7 @@ fn bad_input_gives_warnings_and_a_sensible_result() {
     assert!(r.warnings.iter().any(|w| w.contains("held the velocity across 1 dropouts")), "{:?}", r.warnings);
     let end = |r: &OfflineRun| *r.dead_reckoning.poses.last().unwrap();
     let moved_apart = end(&r).translation().distance(end(&whole).translation());
-    assert!(moved_apart < 0.5, "{moved_apart} m apart ({:?})", r.slam.dead_reckoning.stats);
+    assert!(moved_apart < 0.5, "{moved_apart} m apart ({:?})", r.slam.dead_reckoning().stats);
 
     // NaN in attitude messages.
     let mut k = 0;
@@ -208,7 +208,7 @@ fn bad_input_gives_warnings_and_a_sensible_result() {
     });
     let r = run(&nan, "nan");
     assert!(r.warnings.iter().any(|w| w.contains("non-finite")), "{:?}", r.warnings);
-    assert!(finite(&r) && r.slam.keyframes.len() > 20);
+    assert!(finite(&r) && r.slam.keyframes().len() > 20);
 
     // A time jump backwards in the middle of the recording.
     let mut jumped = arrivals.clone();
@@ -218,5 +218,5 @@ fn bad_input_gives_warnings_and_a_sensible_result() {
     }
     let r = run(&jumped, "jump");
     assert!(r.warnings.iter().any(|w| w.contains("back in time")), "{:?}", r.warnings);
-    assert!(finite(&r) && r.slam.keyframes.len() > 10);
+    assert!(finite(&r) && r.slam.keyframes().len() > 10);
 }

@@ -323,11 +323,11 @@ impl Companion {
         // SLAM keeps the autopilot's pace, which a log played in fast outruns the wall clock by.
         let ts = self.feeder.time_at(t);
         let slam = &self.feeder.slam;
-        let dr = slam.dead_reckoning.pose_at(ts)?;
+        let dr = slam.dead_reckoning().pose_at(ts)?;
         let pose = slam.estimate_at(ts)?;
         // The last keyframe's marginal (the prior's before the first), widened by the dead
         // reckoning since.
-        let base_cov = match slam.keyframes.last() {
+        let base_cov = match slam.keyframes().last() {
             Some(_) => self.keyframe_covariance.unwrap_or_else(|| slam.prior_covariance()),
             None => slam.prior_covariance(),
         };
@@ -360,14 +360,14 @@ impl Companion {
     /// A whole snapshot for the web view.
     pub fn view(&self) -> LiveView {
         let slam = &self.feeder.slam;
-        let keyframe_poses = (0..slam.keyframes.len()).map(|k| slam.values.at(k));
+        let keyframe_poses = (0..slam.keyframes().len()).map(|k| slam.values().at(k));
         let p = &slam.config().projection;
         let mount = Pose2::new(p.sonar_x_m, p.sonar_y_m, p.sonar_yaw_deg.to_radians());
-        let fan = slam.keyframes.last().map_or_else(Vec::new, |kf| {
-            view::fan_polygon(slam.values.at(slam.keyframes.len() - 1).compose(&mount), &kf.fan)
+        let fan = slam.keyframes().last().map_or_else(Vec::new, |kf| {
+            view::fan_polygon(slam.values().at(slam.keyframes().len() - 1).compose(&mount), &kf.fan)
         });
         let (outcomes, stats) = self.feeder.overhead();
-        let accepted: std::collections::BTreeSet<usize> = slam.global.accepted.iter().map(|m| m.key).collect();
+        let accepted: std::collections::BTreeSet<usize> = slam.global().accepted.iter().map(|m| m.key).collect();
         let oi_factors = outcomes
             .iter()
             .filter_map(|o| o.result.as_ref().ok())
@@ -391,7 +391,7 @@ impl Companion {
             track: self.track.points().to_vec(),
             keyframes: keyframe_poses.clone().map(|k| view::map_point(k.translation())).collect(),
             vehicle,
-            map_points: view::map_points(keyframe_poses.zip(slam.keyframes.iter().map(|k| k.points.as_slice()))),
+            map_points: view::map_points(keyframe_poses.zip(slam.keyframes().iter().map(|k| k.points.as_slice()))),
             fan,
             oi_factors: view::newest_oi(oi_factors),
             status: StatusView {
@@ -416,10 +416,10 @@ impl Companion {
                     Some(_) => "ok",
                 },
                 heading: self.feeder.compass.status().describe(),
-                keyframes: slam.keyframes.len(),
+                keyframes: slam.keyframes().len(),
                 oi_registered: stats.map_or(0, |s| s.registered),
                 oi_rejected: stats.map_or(0, |s| s.rejected.values().sum()),
-                oi_accepted: slam.global.stats.accepted,
+                oi_accepted: slam.global().stats.accepted,
             },
             notices: self.session.told.iter().cloned().collect(),
         }

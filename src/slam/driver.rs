@@ -291,21 +291,21 @@ pub struct Slam {
     cfar: Cfar,
     projector: Projector,
     icp: Icp,
-    pub dead_reckoning: DeadReckoning,
-    pub keyframes: Vec<Keyframe>,
+    dead_reckoning: DeadReckoning,
+    keyframes: Vec<Keyframe>,
     /// Recent pings' detections (vehicle frame) with their dead-reckoned poses.
     recent: std::collections::VecDeque<(Pose2, Vec<Point2>)>,
     graph: PoseGraph,
-    pub values: Values,
+    values: Values,
     window: Vec<(LoopCandidate, bool)>,
     inserted: HashSet<(usize, usize)>,
-    pub links: Vec<Link>,
-    pub stats: SlamStats,
+    links: Vec<Link>,
+    stats: SlamStats,
     clock: Box<dyn StageClock>,
     initial_fix: Option<InitialFix>,
     /// Absolute measurements waiting for the next keyframe (where they enter the graph).
     queued_global: Vec<GlobalMeasurement>,
-    pub global: GlobalFactors,
+    global: GlobalFactors,
     /// Recent (t, absolute heading): the heading factors' measurements, apart from the heading
     /// dead reckoning turns with.
     compass: Vec<(f64, f64)>,
@@ -349,6 +349,39 @@ impl Slam {
 
     pub fn config(&self) -> &SlamConfig {
         &self.config
+    }
+
+    /// The keyframes so far, in order; their optimised poses are [`Slam::values`]'.
+    pub fn keyframes(&self) -> &[Keyframe] {
+        &self.keyframes
+    }
+
+    /// The graph's current estimate: the keyframes' poses and the biases.
+    pub fn values(&self) -> &Values {
+        &self.values
+    }
+
+    /// The factors added between keyframes, for reports and pictures.
+    pub fn links(&self) -> &[Link] {
+        &self.links
+    }
+
+    pub fn stats(&self) -> &SlamStats {
+        &self.stats
+    }
+
+    /// The absolute (overhead-image) factors: received, accepted, withdrawn.
+    pub fn global(&self) -> &GlobalFactors {
+        &self.global
+    }
+
+    pub fn dead_reckoning(&self) -> &DeadReckoning {
+        &self.dead_reckoning
+    }
+
+    /// A NED velocity held over `dt` seconds ending at `t` (VISION_SPEED_ESTIMATE).
+    pub fn add_velocity_ned(&mut self, t: f64, dt: f64, ned: [f64; 2]) {
+        self.dead_reckoning.add_velocity_ned(t, dt, ned);
     }
 
     /// Anchors the graph in the map frame at the dive's start (before the first keyframe).

@@ -54,8 +54,8 @@ impl OfflineRun {
     /// Optimised keyframe poses at their times.
     pub fn keyframe_trajectory(&self) -> Trajectory {
         let mut t = Trajectory::default();
-        for (k, kf) in self.slam.keyframes.iter().enumerate() {
-            t.push(kf.time, self.slam.values.at(k));
+        for (k, kf) in self.slam.keyframes().iter().enumerate() {
+            t.push(kf.time, self.slam.values().at(k));
         }
         t
     }
@@ -63,7 +63,7 @@ impl OfflineRun {
     /// Dead reckoning at the keyframe times (the samples the SLAM estimate is scored on).
     pub fn dead_reckoning_at_keyframes(&self) -> Trajectory {
         let mut t = Trajectory::default();
-        for kf in &self.slam.keyframes {
+        for kf in self.slam.keyframes() {
             t.push(kf.time, kf.dead_reckoning);
         }
         t
@@ -336,10 +336,10 @@ impl Feeder {
 
     fn query_overhead(&mut self, k: usize) {
         let Some((worker, _)) = &mut self.overhead else { return };
-        let kf = &self.slam.keyframes[k];
+        let kf = &self.slam.keyframes()[k];
         worker.submit(OverheadQuery {
             key: k,
-            estimate: self.slam.values.at(k),
+            estimate: self.slam.values().at(k),
             points: kf.points.clone(),
             fan: kf.fan,
         });
@@ -463,7 +463,7 @@ impl Feeder {
     /// [`PING_WAIT_S`], or (with `all`) every one; `made` gets the keyframes they became.
     fn release_pings(&mut self, made: &mut Vec<usize>, all: bool) {
         while let Some(&(t, _)) = self.waiting_pings.front() {
-            let dr = &self.slam.dead_reckoning;
+            let dr = &self.slam.dead_reckoning();
             let newest = dr.newest_sample().into_iter().chain(self.waiting_pings.back().map(|p| p.0));
             let waited = newest.fold(f64::NEG_INFINITY, f64::max) > t + PING_WAIT_S;
             if !(all || dr.covers(t) || waited || self.waiting_pings.len() > MAX_WAITING_PINGS) {
@@ -525,7 +525,7 @@ impl Feeder {
                 self.record_dead_reckoning(t);
             }
             Arrived::Velocity { t, dt, ned } => {
-                self.slam.dead_reckoning.add_velocity_ned(t, dt, ned);
+                self.slam.add_velocity_ned(t, dt, ned);
                 self.record_dead_reckoning(t);
             }
             Arrived::Ping { t, img } => self.waiting_pings.push_back((t, img)),
@@ -534,7 +534,7 @@ impl Feeder {
     }
 
     fn record_dead_reckoning(&mut self, t: f64) {
-        if let Some(p) = self.slam.dead_reckoning.pose_at(t)
+        if let Some(p) = self.slam.dead_reckoning().pose_at(t)
             && self.dead_reckoning.stamps.last().is_none_or(|&last| t > last)
         {
             self.dead_reckoning.push(t, p);
@@ -586,7 +586,7 @@ impl Feeder {
                 self.dvl_repeats, self.dvl_late, self.dvl_bridged
             ));
         }
-        let dr = self.slam.dead_reckoning.stats;
+        let dr = self.slam.dead_reckoning().stats;
         if dr.longest_gap_s > 5.0 {
             warnings.push(format!(
                 "the DVL was silent for up to {:.1} s; dead reckoning held the velocity across {} dropouts ({:.1} s in all) and left {} longer than {:.0} s unbridged",
@@ -594,7 +594,7 @@ impl Feeder {
                 dr.dropouts_bridged,
                 dr.bridged_s,
                 dr.dropouts_unbridged,
-                self.slam.dead_reckoning.config().bridge_limit_s
+                self.slam.dead_reckoning().config().bridge_limit_s
             ));
         }
         if dr.rejected_non_finite + dr.rejected_out_of_order > 0 {

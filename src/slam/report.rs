@@ -64,11 +64,11 @@ pub fn report(run: &OfflineRun, recording: &Path, wall_time_s: f64) -> SlamRepor
         recording: recording.display().to_string(),
         duration_s: run.duration_s,
         sonar_pings: run.sonar_pings,
-        keyframes: run.slam.keyframes.len(),
+        keyframes: run.slam.keyframes().len(),
         mavlink_frames: run.mavlink_frames,
         mavlink_skipped_bytes: run.mavlink_skipped_bytes,
-        stats: run.slam.stats.clone(),
-        dead_reckoning_stats: run.slam.dead_reckoning.stats,
+        stats: run.slam.stats().clone(),
+        dead_reckoning_stats: run.slam.dead_reckoning().stats,
         compass: run.compass,
         warnings: run.warnings.clone(),
         dead_reckoning_metrics: has_truth
@@ -79,7 +79,7 @@ pub fn report(run: &OfflineRun, recording: &Path, wall_time_s: f64) -> SlamRepor
             .then(|| evaluate_absolute(&run.keyframe_trajectory(), &run.truth).ok())
             .flatten(),
         overhead: run.overhead.clone(),
-        global_factors: run.slam.global.stats.clone(),
+        global_factors: run.slam.global().stats.clone(),
         heading_bias_deg: HeadingBiasSummary::of(&run.slam.heading_biases()),
         gyro_bias_deg_s: run.slam.gyro_bias().map(f64::to_degrees),
         wall_time_s,
@@ -99,8 +99,8 @@ pub fn write_outputs(run: &OfflineRun, config: &SlamConfig, report: &SlamReport,
         csv.push_str(&format!("{:.3},{:.3}\n", p.x, p.y));
     }
     std::fs::write(out.join("map.csv"), csv)?;
-    std::fs::write(out.join("graph.g2o"), g2o::write(run.slam.graph(), &run.slam.values, None))?;
-    let links: Vec<&Link> = run.slam.links.iter().collect();
+    std::fs::write(out.join("graph.g2o"), g2o::write(run.slam.graph(), &run.slam.values(), None))?;
+    let links: Vec<&Link> = run.slam.links().iter().collect();
     std::fs::write(out.join("links.json"), serde_json::to_string(&links).expect("links serialise"))?;
     if !run.overhead_outcomes.is_empty() {
         std::fs::write(out.join("overhead_factors.csv"), overhead_csv(run))?;
@@ -116,13 +116,13 @@ pub fn write_outputs(run: &OfflineRun, config: &SlamConfig, report: &SlamReport,
 /// at the keyframe (the measurement's, or a pooled mean's; empty when none did) and whether one did.
 fn overhead_csv(run: &OfflineRun) -> String {
     let accepted: std::collections::HashMap<usize, crate::geometry::Pose2> =
-        run.slam.global.accepted.iter().map(|m| (m.key, m.pose)).collect();
+        run.slam.global().accepted.iter().map(|m| (m.key, m.pose)).collect();
     let mut s = String::from(
         "keyframe,time,result,north,east,yaw,carved_north,carved_east,carved_yaw,overlap,registration,\
          sonar_points,sigma_position_m,sigma_heading_deg,factor_north,factor_east,factor_yaw,in_graph\n",
     );
     for o in &run.overhead_outcomes {
-        let t = run.slam.keyframes.get(o.key).map_or(f64::NAN, |k| k.time);
+        let t = run.slam.keyframes().get(o.key).map_or(f64::NAN, |k| k.time);
         match &o.result {
             Ok(f) => {
                 let (m, c, cov) = (f.measurement.pose, f.carved_at, f.measurement.covariance);

@@ -46,12 +46,12 @@ pub fn demo(out: &Path, long: bool, seed: u64, registration: RegistrationKind) -
         let (kp, kb) = (proposed.keyframe_trajectory(), baseline.keyframe_trajectory());
         let mut lines: Vec<_> = proposed
             .slam
-            .global
+            .global()
             .accepted
             .iter()
-            .map(|m| (m.pose.translation(), proposed.slam.values.at(m.key).translation(), [255, 0, 255]))
+            .map(|m| (m.pose.translation(), proposed.slam.values().at(m.key).translation(), [255, 0, 255]))
             .collect();
-        lines.extend(proposed.slam.links.iter().filter_map(|l| match l {
+        lines.extend(proposed.slam.links().iter().filter_map(|l| match l {
             Link::Loop { from, to } => {
                 Some((kp.poses[*from].translation(), kp.poses[*to].translation(), [255, 140, 0]))
             }
