@@ -189,7 +189,13 @@ fn bad_input_gives_warnings_and_a_sensible_result() {
         other => Some(other),
     });
     let r = run(&lost, "dropout");
-    assert!(r.warnings.iter().any(|w| w.contains("held the velocity across 1 dropouts")), "{:?}", r.warnings);
+    // The 8 s silence is the longest; the mission's own DVL dropouts (a report covering each)
+    // are bridged the same way.
+    assert!(
+        r.warnings.iter().any(|w| w.contains("silent for up to 8.0 s") && w.contains("held the velocity across")),
+        "{:?}",
+        r.warnings
+    );
     let end = |r: &OfflineRun| *r.dead_reckoning.poses.last().unwrap();
     let moved_apart = end(&r).translation().distance(end(&whole).translation());
     assert!(moved_apart < 0.5, "{moved_apart} m apart ({:?})", r.slam.dead_reckoning().stats);

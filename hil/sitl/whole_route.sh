@@ -2,10 +2,12 @@
 # Whole-route closed-loop runs against ArduSub SITL by the steps of hil/sitl/README.md, one after
 # another, and a line per run from the follower's report:
 #
-#   hil/sitl/whole_route.sh RUNS [WORKDIR]
+#   hil/sitl/whole_route.sh RUNS [WORKDIR] [INSTANCE]
 #
 # ARDUSUB_SITL: the SITL binary (default ../shared/sitl/ardusub); OISLAM_BIN: where oislam and
-# oislam-hil are (default target/release).
+# oislam-hil are (default target/release). INSTANCE (default 0) is SITL's -I: its ports are
+# 5760 + 10 INSTANCE and up, the emulated sonar's 52100 + 10 INSTANCE (data) and + 2 (status),
+# so that two sets of runs can go side by side (each needs little of the machine).
 #
 # Each run: SITL at the trajectory's home with the project's 4.7 extnav parameters and
 # sitl-extra.params, `oislam run` on SERIAL0 with the configuration `oislam-hil sitl-home` writes,
@@ -15,16 +17,22 @@ set -euo pipefail
 root="$(cd "$(dirname "$0")/../.." && pwd)"
 runs="${1:-5}"
 work="${2:-$root/out/sitl-whole-route}"
+instance="${3:-0}"
 sitl="${ARDUSUB_SITL:-$root/../shared/sitl/ardusub}"
 bin="${OISLAM_BIN:-$root/target/release}"
 [ -x "$sitl" ] || { echo "no ArduSub SITL at $sitl (set ARDUSUB_SITL)" >&2; exit 1; }
+serial0=$((5760 + 10 * instance)); serial1=$((5762 + 10 * instance))
+data=$((52100 + 10 * instance)); status=$((52102 + 10 * instance)); http=$((8095 + instance))
 mkdir -p "$work"
 for n in $(seq 1 "$runs"); do
   dir="$work/run-$n"
   rm -rf "$dir" && mkdir -p "$dir" && cd "$dir"
-  home=$("$bin/oislam-hil" sitl-home --world val-marina --trajectory fly-through-lr --companion-config sitl-companion.toml)
+  home=$("$bin/oislam-hil" sitl-home --world val-marina --trajectory fly-through-lr --companion-config written.toml)
+  sed -e "s/127.0.0.1:5760/127.0.0.1:$serial0/" -e "s/data_port = 52100/data_port = $data/" \
+      -e "s/status_port = 52102/status_port = $status/" written.toml > sitl-companion.toml
+  printf '\n[http]\nlisten = "127.0.0.1:%s"\n' "$http" >> sitl-companion.toml
   "$sitl" --model vectored --speedup 1 --home "$home" \
-    --defaults "$root/firmware-params/ardusub-4.7-extnav.params,$root/hil/sitl/sitl-extra.params" -I0 \
+    --defaults "$root/firmware-params/ardusub-4.7-extnav.params,$root/hil/sitl/sitl-extra.params" -I"$instance" \
     >sitl.log 2>&1 &
   sitl_pid=$!
   sleep 2
@@ -32,8 +40,8 @@ for n in $(seq 1 "$runs"); do
   companion_pid=$!
   sleep 2
   "$bin/oislam-hil" sonar --world val-marina --trajectory fly-through-lr \
-    --tcp 127.0.0.1:52100 --status-to 127.0.0.1:52102 \
-    --follow 127.0.0.1:5762 --drive --duration 600 --report follow.json >follow.log 2>&1 || true
+    --tcp "127.0.0.1:$data" --status-to "127.0.0.1:$status" \
+    --follow "127.0.0.1:$serial1" --drive --duration 600 --report follow.json >follow.log 2>&1 || true
   kill -INT "$companion_pid" 2>/dev/null || true
   wait "$companion_pid" 2>/dev/null || true
   kill "$sitl_pid" 2>/dev/null || true

@@ -169,11 +169,25 @@ pub struct OutputConfig {
     pub reset_distance_m: f64,
     /// A correction beyond this many sigmas of the stated covariance is not sent without a reset.
     pub gate_sigmas: f64,
+    /// Added to the stated sigmas of every estimate in a map's frame (metres, degrees): what
+    /// the graph's marginal leaves out. Its overhead-image factors share one map and one way of
+    /// registering to it, so their errors are not independent as the graph takes them; on
+    /// ArduSub SITL whole routes the estimate after a run of them erred by up to 0.7 m and
+    /// 2.5 deg where the marginal said 0.2 m and 0.7 deg.
+    pub map_sigma_floor_m: f64,
+    pub map_sigma_floor_deg: f64,
 }
 
 impl Default for OutputConfig {
     fn default() -> Self {
-        Self { message: OutputMessage::VisionPositionEstimate, rate_hz: 10.0, reset_distance_m: 1.0, gate_sigmas: 3.0 }
+        Self {
+            message: OutputMessage::VisionPositionEstimate,
+            rate_hz: 10.0,
+            reset_distance_m: 1.0,
+            gate_sigmas: 3.0,
+            map_sigma_floor_m: 0.3,
+            map_sigma_floor_deg: 0.75,
+        }
     }
 }
 
@@ -365,6 +379,11 @@ impl CompanionConfig {
         }
         if !(o.gate_sigmas >= 1.0 && o.gate_sigmas <= 10.0) {
             p.push(format!("output.gate_sigmas: {} is outside 1..=10", o.gate_sigmas));
+        }
+        for (name, v) in [("map_sigma_floor_m", o.map_sigma_floor_m), ("map_sigma_floor_deg", o.map_sigma_floor_deg)] {
+            if !(v >= 0.0 && v.is_finite()) {
+                p.push(format!("output.{name}: {v} must be 0 or more"));
+            }
         }
         let r = &self.recorder;
         if r.directory.is_empty() {

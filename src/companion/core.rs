@@ -332,6 +332,14 @@ impl Companion {
             None => slam.prior_covariance(),
         };
         let growth = slam.covariance_growth(ts)?;
+        let floor = match &self.config.map {
+            Some(_) => {
+                let (m, y) =
+                    (self.config.output.map_sigma_floor_m, self.config.output.map_sigma_floor_deg.to_radians());
+                Mat3::from_diagonal(&crate::geometry::Tangent::new(m * m, m * m, y * y))
+            }
+            None => Mat3::zeros(),
+        };
         // EKF3 takes the position of the point VISO_POS_X/Y names (the DVL, which shares the
         // parameters with the body odometry) and removes the lever arm itself.
         let arm = &self.config.slam.dead_reckoning;
@@ -340,7 +348,7 @@ impl Companion {
             t,
             pose: Pose2::new(pose.x + offset.x, pose.y + offset.y, pose.yaw),
             dead_reckoning: dr,
-            covariance: base_cov + growth,
+            covariance: base_cov + growth + floor,
             depth: self.depth.unwrap_or(0.0),
             roll: self.attitude.0,
             pitch: self.attitude.1,

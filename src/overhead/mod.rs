@@ -9,6 +9,7 @@ mod georef;
 mod grid;
 pub mod map;
 pub mod mask;
+pub mod matcher;
 pub mod network;
 pub mod outlines;
 pub mod registration;

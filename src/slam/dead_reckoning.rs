@@ -59,6 +59,8 @@ pub struct DeadReckoning {
     last_dvl_t: Option<f64>,
     /// Body velocity (FRD, lever arm removed) of the recent reports, smoothed.
     held_body_velocity: Option<Point2>,
+    /// The last report's interval: what a report usually covers.
+    last_interval_s: Option<f64>,
     pub stats: DeadReckoningStats,
 }
 
@@ -71,6 +73,7 @@ impl DeadReckoning {
             pose: Pose2::IDENTITY,
             last_dvl_t: None,
             held_body_velocity: None,
+            last_interval_s: None,
             stats: Default::default(),
         }
     }
@@ -114,12 +117,22 @@ impl DeadReckoning {
         if !self.admit(t, dt, delta) {
             return;
         }
-        let Some((yaw, rate)) = self.heading_at(t - dt / 2.0) else { return };
+        let Some((_, rate)) = self.heading_at(t - dt / 2.0) else { return };
         // The DVL head moves with the vehicle plus the lever arm's rotation: remove the latter.
         let body = Point2::new(delta[0] + rate * self.config.dvl_y_m * dt, delta[1] - rate * self.config.dvl_x_m * dt);
         let velocity = body.scale(1.0 / dt);
+        // A report covering a gap (the DVL lost lock and the extension sent nothing) holds the
+        // velocity at its end over the whole gap: the gap is a dropout like any other, bridged
+        // at the mean of the velocities before and after it, and the report covers only its
+        // usual interval.
+        let (dt, body) = match self.last_interval_s.filter(|&usual| dt > self.config.max_interval_s && usual < dt) {
+            Some(usual) => (usual, velocity.scale(usual)),
+            None => (dt, body),
+        };
         self.bridge_dropout(t - dt, velocity);
         self.hold_velocity(dt, velocity);
+        self.last_interval_s = Some(dt);
+        let Some((yaw, _)) = self.heading_at(t - dt / 2.0) else { return };
         let end_yaw = self.heading_at(t).map_or(yaw, |h| h.0);
         self.advance(t, dt, body.rotate(yaw), end_yaw);
     }

@@ -611,10 +611,10 @@ impl Slam {
         if n.gyro_bias_sigma_deg_s > 0.0 {
             self.add_gyro_factor(k);
         }
-        if n.heading_sigma_deg > 0.0 {
-            if let Some(measured) = self.compass_at(self.keyframes[k].time) {
-                self.add_heading_factor(k, measured);
-            }
+        if n.heading_sigma_deg > 0.0
+            && let Some(measured) = self.compass_at(self.keyframes[k].time)
+        {
+            self.add_heading_factor(k, measured);
         }
     }
 

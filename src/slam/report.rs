@@ -99,7 +99,7 @@ pub fn write_outputs(run: &OfflineRun, config: &SlamConfig, report: &SlamReport,
         csv.push_str(&format!("{:.3},{:.3}\n", p.x, p.y));
     }
     std::fs::write(out.join("map.csv"), csv)?;
-    std::fs::write(out.join("graph.g2o"), g2o::write(run.slam.graph(), &run.slam.values(), None))?;
+    std::fs::write(out.join("graph.g2o"), g2o::write(run.slam.graph(), run.slam.values(), None))?;
     let links: Vec<&Link> = run.slam.links().iter().collect();
     std::fs::write(out.join("links.json"), serde_json::to_string(&links).expect("links serialise"))?;
     if !run.overhead_outcomes.is_empty() {
