@@ -65,7 +65,8 @@ pub fn map_check(file: &Path, preview: Option<PathBuf>) -> Result<()> {
         if g.latitude_deg >= 0.0 { 'N' } else { 'S' }
     );
     println!(
-        "  classes: water {:.1} %, structure {:.1} %, vessel {:.1} % (vessels move: they only check the direct registration)",
+        "  classes: water {:.1} %, structure {:.1} %, vessel {:.1} % \
+         (vessels move: they only check the direct registration)",
         share(0),
         share(1),
         share(2)

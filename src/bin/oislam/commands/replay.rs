@@ -89,7 +89,8 @@ pub fn replay(
         peak_memory_mb().map_or("?".into(), |m| format!("{m:.0}"))
     );
     println!(
-        "wrote keyframes.tum, dead_reckoning.tum, map.csv, graph.g2o, config.toml, report.json, estimates.csv, notices.log in {}",
+        "wrote keyframes.tum, dead_reckoning.tum, map.csv, graph.g2o, config.toml, report.json, \
+         estimates.csv, notices.log in {}",
         out.display()
     );
     if let Some(w) = paced {
