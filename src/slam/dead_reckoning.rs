@@ -61,6 +61,8 @@ pub struct DeadReckoning {
     held_body_velocity: Option<Point2>,
     /// The last report's interval: what a report usually covers.
     last_interval_s: Option<f64>,
+    /// Each dropout bridged: when it ended and how long it was.
+    dropouts: Vec<(f64, f64)>,
     pub stats: DeadReckoningStats,
 }
 
@@ -74,6 +76,7 @@ impl DeadReckoning {
             last_dvl_t: None,
             held_body_velocity: None,
             last_interval_s: None,
+            dropouts: Vec::new(),
             stats: Default::default(),
         }
     }
@@ -159,6 +162,7 @@ impl DeadReckoning {
         }
         self.stats.dropouts_bridged += 1;
         self.stats.bridged_s += gap;
+        self.dropouts.push((start, gap));
         let v = (before + velocity_after).scale(0.5);
         let step = self.drift(last, start, v);
         let yaw = self.heading_at(start).map_or(self.pose.yaw, |h| h.0);
@@ -213,6 +217,11 @@ impl DeadReckoning {
         self.pose = Pose2::new(self.pose.x + step.x, self.pose.y + step.y, end_yaw);
         self.last_dvl_t = Some(t);
         self.history.push((t, self.pose));
+    }
+
+    /// The dropouts bridged (when each ended, how long it was), oldest first.
+    pub fn dropouts(&self) -> &[(f64, f64)] {
+        &self.dropouts
     }
 
     /// Seconds of dropout bridged or extrapolated up to `t`, in all: the time the pose rests on

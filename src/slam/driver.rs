@@ -479,7 +479,19 @@ impl Slam {
         let noise = &self.config.noise;
         let s = noise.odometry_sigmas;
         let per_keyframe = since / self.config.keyframe.translation_m.max(0.1);
-        let h = noise.dropout_sigma_m(held).powi(2);
+        // One held velocity errs the same way over a whole dropout, which the graph's odometry
+        // factors, one per keyframe, add up as independent: each dropout since the last absolute
+        // factor is stated whole (slightly over, not under).
+        let anchored =
+            self.global.accepted.iter().map(|m| self.keyframes[m.key].time).fold(f64::NEG_INFINITY, f64::max);
+        let shared: f64 = self
+            .dead_reckoning
+            .dropouts()
+            .iter()
+            .filter(|(end, _)| *end > anchored)
+            .map(|(_, gap)| noise.dropout_sigma_m(*gap).powi(2))
+            .sum();
+        let h = noise.dropout_sigma_m(held).powi(2) + shared;
         Some(
             Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2])) * per_keyframe
                 + Mat3::from_diagonal(&Tangent::new(h, h, 0.0)),
