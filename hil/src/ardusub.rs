@@ -51,15 +51,18 @@ pub struct ReceivedEstimate {
     pub true_east: f64,
     pub true_yaw: f64,
     pub reset_counter: u8,
-    /// Horizontal position sigma the companion stated, sqrt(var north + var east); NaN if none.
-    pub position_sigma_m: f64,
-    /// The stated sigmas of north, east and yaw on their own; NaN if none.
+    /// The sigmas the companion stated for north, east and yaw; NaN if none.
     pub north_sigma_m: f64,
     pub east_sigma_m: f64,
     pub yaw_sigma_rad: f64,
 }
 
 impl ReceivedEstimate {
+    /// The horizontal position sigma stated, sqrt(var north + var east).
+    pub fn position_sigma_m(&self) -> f64 {
+        self.north_sigma_m.hypot(self.east_sigma_m)
+    }
+
     /// North, east and yaw each within 3 of their stated sigmas of the truth.
     pub fn is_consistent(&self) -> bool {
         let yaw_error = (self.yaw - self.true_yaw).sin().atan2((self.yaw - self.true_yaw).cos());
@@ -73,7 +76,6 @@ impl ReceivedEstimate {
 /// What an estimate's covariance (x, y, z, roll, pitch, yaw, upper triangle by rows) states.
 #[derive(Debug, Clone, Copy)]
 struct StatedSigmas {
-    position_m: f64,
     north_m: f64,
     east_m: f64,
     yaw_rad: f64,
@@ -82,7 +84,7 @@ struct StatedSigmas {
 impl StatedSigmas {
     fn of(covariance: &[f32; 21]) -> Self {
         let [n, e, yaw] = [0, 6, 20].map(|i| covariance[i] as f64);
-        Self { position_m: (n + e).sqrt(), north_m: n.sqrt(), east_m: e.sqrt(), yaw_rad: yaw.sqrt() }
+        Self { north_m: n.sqrt(), east_m: e.sqrt(), yaw_rad: yaw.sqrt() }
     }
 }
 
@@ -476,7 +478,6 @@ impl AutopilotEmulator {
             true_east: te,
             true_yaw: tyaw,
             reset_counter,
-            position_sigma_m: sigmas.position_m,
             north_sigma_m: sigmas.north_m,
             east_sigma_m: sigmas.east_m,
             yaw_sigma_rad: sigmas.yaw_rad,

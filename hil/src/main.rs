@@ -241,7 +241,7 @@ fn run(cli: Cli) -> Result<()> {
                     e.true_north,
                     e.true_east,
                     e.true_yaw,
-                    e.position_sigma_m,
+                    e.position_sigma_m(),
                     e.reset_counter
                 ));
             }

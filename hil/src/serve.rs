@@ -348,7 +348,7 @@ pub fn serve(
     }
     let within = received
         .iter()
-        .filter(|r| (r.north - r.true_north).hypot(r.east - r.true_east) <= 3.0 * r.position_sigma_m)
+        .filter(|r| (r.north - r.true_north).hypot(r.east - r.true_east) <= 3.0 * r.position_sigma_m())
         .count() as f64
         / received.len().max(1) as f64;
     Ok(ServeReport {

@@ -113,7 +113,7 @@ const UDP_SILENCE: Duration = Duration::from_secs(5);
 
 /// What every session of the link works with: the clock that stamps arrivals, the bounded
 /// channel of records to the core and the one of bytes from it.
-pub struct LinkIo {
+struct LinkIo {
     clock: MonotonicClock,
     to_core: mpsc::Sender<Input>,
     from_core: mpsc::Receiver<Vec<u8>>,
