@@ -159,11 +159,13 @@ fn the_shipped_network_brings_the_map_frame_error_well_below_the_baseline() {
     assert_eq!(again.keyframe_trajectory().to_tum(0.0), r.keyframe_trajectory().to_tum(0.0));
 }
 
+/// 30 m: beyond the reach of a search for the way back (`relocalise_within_m`). A map 10 m off
+/// cannot be told from a fix 10 m off, which is found out and corrected (tests/localisation.rs).
 #[test]
-fn a_map_shifted_by_10_m_is_rejected() {
+fn a_map_shifted_by_30_m_is_rejected() {
     let m = mission();
-    let shifted = Arc::new(m.mask.moved(Point2::new(7.0, 7.0), 0.0, Point2::default()));
-    check_no_worse("shifted 10 m", shifted, m, 1.05);
+    let shifted = Arc::new(m.mask.moved(Point2::new(21.3, 21.3), 0.0, Point2::default()));
+    check_no_worse("shifted 30 m", shifted, m, 1.05);
 }
 
 #[test]

@@ -351,11 +351,17 @@ pub struct MapConfig {
     /// How the image was taken, to remove relief displacement from its mask (`[relief]`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub relief: Option<ReliefDisplacement>,
-    /// Where the dive starts, NED metres from the georeference, and the heading in degrees.
-    pub initial_north_m: f64,
-    pub initial_east_m: f64,
-    pub initial_heading_deg: f64,
-    /// How well the initial fix is known (1 sigma).
+    /// Where the dive starts, NED metres from the georeference, and the heading in degrees. Leave
+    /// the position out where it is not known: the sonar localises in the map first. Leave the
+    /// heading out to take the compass's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial_north_m: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial_east_m: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial_heading_deg: Option<f64>,
+    /// How well the initial fix is known (1 sigma): any size; beyond
+    /// `[slam.localisation] trust_fix_*` the sonar localises within it first.
     #[serde(default = "one")]
     pub initial_sigma_m: f64,
     #[serde(default = "one")]
@@ -419,9 +425,12 @@ impl MapConfig {
             ("initial_east_m", self.initial_east_m),
             ("initial_heading_deg", self.initial_heading_deg),
         ] {
-            if !v.is_finite() {
+            if let Some(v) = v.filter(|v| !v.is_finite()) {
                 p.push(format!("{k}: {v} is not a number"));
             }
+        }
+        if self.initial_north_m.is_some() != self.initial_east_m.is_some() {
+            p.push("initial_north_m and initial_east_m: give both, or neither where the start is not known".into());
         }
         for (k, v) in [("initial_sigma_m", self.initial_sigma_m), ("initial_sigma_deg", self.initial_sigma_deg)] {
             if !(v.is_finite() && v > 0.0) {
@@ -452,10 +461,10 @@ impl MapConfig {
 
     /// The dive's start as the first keyframe's prior.
     pub fn initial_fix(&self) -> crate::slam::global::InitialFix {
+        let position = self.initial_north_m.zip(self.initial_east_m).map(|(n, e)| crate::geometry::Point2::new(n, e));
         crate::slam::global::InitialFix {
-            north_m: self.initial_north_m,
-            east_m: self.initial_east_m,
-            heading_rad: self.initial_heading_deg.to_radians(),
+            position,
+            heading_rad: self.initial_heading_deg.map(f64::to_radians),
             sigmas: [self.initial_sigma_m, self.initial_sigma_m, self.initial_sigma_deg.to_radians()],
         }
     }

@@ -120,6 +120,18 @@ pub struct CorrelativeMatcher {
     origin: Point2,
     /// Level 0 is the score grid; level `h` pools `2^h` cells.
     pyramid: Vec<ScoreGrid>,
+    /// The waterline's cells (row, column) bucketed by `BUCKET` cells, for what a view predicts.
+    waterline: std::collections::HashMap<(i64, i64), Vec<(i64, i64)>>,
+}
+
+/// Side of the waterline's buckets, in cells.
+const BUCKET: i64 = 16;
+
+/// A sonar view of the submap: the sonar's pose in the submap's frame and its field of view.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct View {
+    pub sonar: Pose2,
+    pub fan: crate::sonar::Fan,
 }
 
 /// A discretised submap at one heading: each point's cell relative to the translation's.
@@ -192,7 +204,72 @@ impl CorrelativeMatcher {
             let next = pyramid[h - 1].pooled(1 << (h - 1));
             pyramid.push(next);
         }
-        Self { config, origin: lo, pyramid }
+        let mut waterline: std::collections::HashMap<(i64, i64), Vec<(i64, i64)>> = Default::default();
+        for &(i, j) in &outline {
+            waterline.entry((i.div_euclid(BUCKET), j.div_euclid(BUCKET))).or_default().push((i, j));
+        }
+        Self { config, origin: lo, pyramid, waterline }
+    }
+
+    /// How much of the waterline the map predicts the sonar saw, had the submap been at `pose`,
+    /// lies within `near_m` of one of its `points` (both in the submap's frame): in each view,
+    /// the nearest waterline along each degree of bearing within 90 % of the fan's range (what
+    /// is behind it is hidden), over the views together. A hypothesis that puts the vehicle
+    /// where the map has structure the sonar never heard is not where the vehicle is, however
+    /// well its returns fit; a repetitive marina's shifted twin differs from the truth there,
+    /// where the repetition ends. None when the views predict no structure at all.
+    pub fn predicted_seen(&self, pose: &Pose2, views: &[View], points: &[Point2], near_m: f64) -> Option<f64> {
+        let r = self.config.resolution_m.max(0.05);
+        let cell_of = |p: Point2| ((p.x / near_m).floor() as i64, (p.y / near_m).floor() as i64);
+        let heard: std::collections::HashSet<(i64, i64)> = points.iter().map(|&p| cell_of(p)).collect();
+        let near = |p: Point2| {
+            let (a, b) = cell_of(p);
+            (-1..=1).any(|da| (-1..=1).any(|db| heard.contains(&(a + da, b + db))))
+        };
+        let mut predicted = std::collections::BTreeSet::new();
+        for v in views {
+            let sonar = pose.compose(&v.sonar);
+            let range = 0.9 * v.fan.range_m;
+            let centre = (sonar.translation() - self.origin).scale(1.0 / r);
+            let reach = (range / r / BUCKET as f64).ceil() as i64 + 1;
+            let (bi, bj) = ((centre.x as i64).div_euclid(BUCKET), (centre.y as i64).div_euclid(BUCKET));
+            let to_sonar = sonar.inverse();
+            // Per degree of bearing: the nearest waterline cells (within a cell of the nearest).
+            let mut nearest: std::collections::BTreeMap<i64, (f64, Vec<(i64, i64)>)> = Default::default();
+            for di in -reach..=reach {
+                for dj in -reach..=reach {
+                    let Some(cells) = self.waterline.get(&(bi + di, bj + dj)) else { continue };
+                    for &(i, j) in cells {
+                        let p = self.origin + Point2::new((i as f64 + 0.5) * r, (j as f64 + 0.5) * r);
+                        let q = to_sonar.transform_point(p);
+                        if !v.fan.contains(q.x, q.y) || q.norm() > range {
+                            continue;
+                        }
+                        let bin = q.y.atan2(q.x).to_degrees().floor() as i64;
+                        let d = q.norm();
+                        let entry = nearest.entry(bin).or_insert((f64::INFINITY, Vec::new()));
+                        if d < entry.0 - r {
+                            *entry = (d, vec![(i, j)]);
+                        } else if d <= entry.0 + r {
+                            entry.0 = entry.0.min(d);
+                            entry.1.push((i, j));
+                        }
+                    }
+                }
+            }
+            predicted.extend(nearest.into_values().flat_map(|(_, cells)| cells));
+        }
+        if predicted.is_empty() {
+            return None;
+        }
+        let to_submap = pose.inverse();
+        let seen = predicted
+            .iter()
+            .filter(|&&(i, j)| {
+                near(to_submap.transform_point(self.origin + Point2::new((i as f64 + 0.5) * r, (j as f64 + 0.5) * r)))
+            })
+            .count();
+        Some(seen as f64 / predicted.len() as f64)
     }
 
     pub fn config(&self) -> &MatcherConfig {

@@ -62,9 +62,9 @@ pub fn simulated_map(world: &World, camera: &CameraModel, start: GroundTruth, se
         outlines: None,
         colours: Default::default(),
         relief: Some(relief_of(world, camera)),
-        initial_north_m: start.north + n(),
-        initial_east_m: start.east + n(),
-        initial_heading_deg: start.yaw.to_degrees() + n(),
+        initial_north_m: Some(start.north + n()),
+        initial_east_m: Some(start.east + n()),
+        initial_heading_deg: Some(start.yaw.to_degrees() + n()),
         initial_sigma_m: 1.0,
         initial_sigma_deg: 1.0,
     }

@@ -182,6 +182,9 @@ pub struct SlamConfig {
     pub global_factors: GlobalFactorConfig,
     /// Registration to the overhead map (used when a map is given).
     pub overhead: crate::overhead::OverheadConfig,
+    /// Localisation in the map by the global matcher where the fix is missing or loose, and
+    /// the way back when lost (used when a map is given).
+    pub localisation: super::localise::LocalisationConfig,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -303,6 +306,13 @@ pub struct Slam {
     stats: SlamStats,
     clock: Box<dyn StageClock>,
     initial_fix: Option<InitialFix>,
+    /// The first keyframe's prior (the initial fix, or the local frame's gauge), until a
+    /// localisation takes its place.
+    origin_prior: Option<Pose2>,
+    /// The global matcher's answers the graph is anchored on ([`Slam::anchor`]).
+    anchors: Vec<GlobalMeasurement>,
+    /// Whether the graph lives in the map frame: from a fix with a position, or anchored.
+    anchored: bool,
     /// Absolute measurements waiting for the next keyframe (where they enter the graph).
     queued_global: Vec<GlobalMeasurement>,
     global: GlobalFactors,
@@ -332,6 +342,9 @@ impl Slam {
             stats: SlamStats::default(),
             clock,
             initial_fix: None,
+            origin_prior: None,
+            anchors: Vec::new(),
+            anchored: false,
             queued_global: Vec::new(),
             global: GlobalFactors::new(config.global_factors),
             compass: Vec::new(),
@@ -384,19 +397,70 @@ impl Slam {
         self.dead_reckoning.add_velocity_ned(t, dt, ned);
     }
 
-    /// Anchors the graph in the map frame at the dive's start (before the first keyframe).
+    /// Anchors the graph in the map frame at the dive's start (before the first keyframe); a fix
+    /// without a position leaves it in dead reckoning's frame until [`Slam::anchor`].
     pub fn set_initial_fix(&mut self, fix: InitialFix) {
+        self.anchored = fix.position.is_some();
         self.initial_fix = Some(fix);
     }
 
-    /// Whether the graph lives in a map frame (an initial fix was given).
+    pub fn initial_fix(&self) -> Option<&InitialFix> {
+        self.initial_fix.as_ref()
+    }
+
+    /// Whether the graph lives in a map frame: an initial fix with a position was given, or the
+    /// global matcher anchored it.
     pub fn is_anchored(&self) -> bool {
-        self.initial_fix.is_some()
+        self.anchored
     }
 
     /// Where dead reckoning's origin lies in the graph's frame.
     pub fn origin(&self) -> Point2 {
-        self.initial_fix.map_or(Point2::default(), |f| Point2::new(f.north_m, f.east_m))
+        self.initial_fix.and_then(|f| f.position).unwrap_or_default()
+    }
+
+    /// The global matcher's answers the graph is anchored on, oldest first.
+    pub fn anchors(&self) -> &[GlobalMeasurement] {
+        &self.anchors
+    }
+
+    /// Anchors the graph in the map frame on `m` (keyframe `m.key`'s pose there, from the global
+    /// matcher): every pose is moved by the same rigid motion to agree with it, `m` enters as a
+    /// prior, and the graph is optimised. With `relocalise` the first keyframe's prior, earlier
+    /// anchors and every accepted absolute factor leave the graph first: they put the estimate
+    /// where `m` says it is not. A first keyframe's prior that was only the local frame's gauge
+    /// (no position was known) always leaves.
+    pub fn anchor(&mut self, m: GlobalMeasurement, relocalise: bool) -> bool {
+        let Some(noise) = NoiseModel::from_covariance(&m.covariance) else { return false };
+        if m.key >= self.values.len() {
+            return false;
+        }
+        let offset = m.pose.compose(&self.values.at(m.key).inverse());
+        for p in &mut self.values.poses {
+            *p = offset.compose(p);
+        }
+        // The heading biases are measured heading less the pose's yaw: the turn moves them back.
+        for b in self.keyframes.iter().filter_map(|k| k.heading_bias).collect::<Vec<_>>() {
+            let v = self.values.bias(b);
+            self.values.insert_bias(b, wrap_angle(v - offset.yaw));
+        }
+        let gauge = self.initial_fix.is_none_or(|f| f.position.is_none()) && !self.anchored;
+        if relocalise || gauge {
+            let (origin, anchors) = (self.origin_prior.take(), std::mem::take(&mut self.anchors));
+            self.graph.remove_where(|f| {
+                matches!(f, Factor::Prior(p) if p.kernel == RobustKernel::None
+                    && (p.key == 0 && Some(p.prior) == origin
+                        || anchors.iter().any(|a| a.key == p.key && a.pose == p.prior)))
+            });
+        }
+        if relocalise {
+            self.global.withdraw_all(&mut self.graph);
+        }
+        self.graph.add_prior(m.key, m.pose, noise);
+        self.anchors.push(m);
+        self.anchored = true;
+        self.timed("optimize", |s| s.optimize());
+        true
     }
 
     /// An absolute measurement of a keyframe: it enters the graph (gated, checked against the
@@ -432,7 +496,7 @@ impl Slam {
     /// The absolute heading at `t`, interpolated, or held at the ends for up to
     /// [`MAX_COMPASS_HOLD_S`]: none where the compass was not known (a magnetometer filter
     /// restarting, an AHRS realigning its yaw).
-    fn compass_at(&self, t: f64) -> Option<f64> {
+    pub fn compass_at(&self, t: f64) -> Option<f64> {
         let i = self.compass.partition_point(|c| c.0 < t);
         let near = |c: &(f64, f64)| (c.0 - t).abs() <= MAX_COMPASS_HOLD_S;
         let (a, b) = match (i.checked_sub(1).map(|j| self.compass[j]), self.compass.get(i)) {
@@ -462,7 +526,7 @@ impl Slam {
 
     /// The first keyframe's prior covariance: the initial fix's, else the configured prior's.
     pub fn prior_covariance(&self) -> Mat3 {
-        let s = self.initial_fix.map_or(self.config.noise.prior_sigmas, |f| f.sigmas);
+        let s = self.initial_fix.filter(|f| f.position.is_some()).map_or(self.config.noise.prior_sigmas, |f| f.sigmas);
         Mat3::from_diagonal(&Tangent::new(s[0] * s[0], s[1] * s[1], s[2] * s[2]))
     }
 
@@ -586,11 +650,15 @@ impl Slam {
         let n = self.config.noise;
         if k == 0 {
             let (pose, sigmas) = match self.initial_fix {
-                Some(f) => (Pose2::new(f.north_m + dr.x, f.east_m + dr.y, f.heading_rad), f.sigmas),
-                None => (dr, n.prior_sigmas),
+                Some(InitialFix { position: Some(p), heading_rad, sigmas }) => {
+                    (Pose2::new(p.x + dr.x, p.y + dr.y, heading_rad.unwrap_or(dr.yaw)), sigmas)
+                }
+                // No position: dead reckoning's frame, until the global matcher anchors it.
+                _ => (dr, n.prior_sigmas),
             };
             self.values.insert(0, pose);
             self.graph.add_prior(0, pose, noise(&sigmas));
+            self.origin_prior = Some(pose);
         } else {
             let odom = self.keyframes[k - 1].dead_reckoning.between(&dr);
             let guess = self.values.at(k - 1).compose(&odom);

@@ -18,7 +18,7 @@
 
 use super::pcm::{CHI2_3DOF_99, maximum_clique};
 use super::pose_graph::{Factor, LmParams, NoiseModel, PoseGraph, RobustKernel, Values};
-use crate::geometry::{Mat3, Pose2, Tangent};
+use crate::geometry::{Mat3, Point2, Pose2, Tangent};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -26,9 +26,10 @@ use std::collections::BTreeMap;
 /// that is known: the first keyframe's prior, so that the graph lives in the map frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct InitialFix {
-    pub north_m: f64,
-    pub east_m: f64,
-    pub heading_rad: f64,
+    /// North, east; None where the start is not known at all (the global matcher finds it).
+    pub position: Option<Point2>,
+    /// None: the compass's heading at the first keyframe (dead reckoning's).
+    pub heading_rad: Option<f64>,
     /// Sigmas: m, m, rad.
     pub sigmas: [f64; 3],
 }
@@ -321,6 +322,24 @@ impl GlobalFactors {
             self.enter(m, graph);
         }
         true
+    }
+
+    /// Takes every accepted factor out of `graph` and forgets the measurements on probation: a
+    /// relocalisation found the estimate they were gated against wrong. Returns how many.
+    pub fn withdraw_all(&mut self, graph: &mut PoseGraph) -> usize {
+        let kernel = self.config.kernel;
+        let accepted = std::mem::take(&mut self.accepted);
+        graph.remove_where(|f| {
+            accepted
+                .iter()
+                .any(|m| matches!(f, Factor::Prior(p) if p.key == m.key && p.prior == m.pose && p.kernel == kernel))
+        });
+        self.window.clear();
+        self.pool.clear();
+        self.challengers.clear();
+        self.challenged = false;
+        self.stats.withdrawn += accepted.len() as u64;
+        accepted.len()
     }
 
     /// Whether `b`, carried to `a`'s keyframe by the current estimate of the motion between

@@ -8,6 +8,7 @@ pub mod driver;
 pub mod g2o;
 pub mod global;
 pub mod icp;
+pub mod localise;
 pub mod offline;
 pub mod pcm;
 pub mod pose_graph;

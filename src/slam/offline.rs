@@ -9,11 +9,13 @@
 use super::compass::{CompassHeading, CompassStats, Heading, HeadingStatus};
 use super::driver::{Slam, SlamConfig};
 use super::global::InitialFix;
+use super::localise::{Localisation, LocalisationReport, LocalisationState};
 use crate::autopilot::TelemetrySample;
 use crate::autopilot::intake::{AutopilotClock, MavlinkFramer, param_name, sample_of};
 use crate::clock::StageClock;
 use crate::eval::metrics::Trajectory;
 use crate::geometry::Pose2;
+use crate::overhead::matcher::CorrelativeMatcher;
 use crate::overhead::{OverheadAiding, OverheadOutcome, OverheadQuery, OverheadSource, OverheadStats, OverheadWorker};
 use crate::record::{GroundTruth, RecordError, RecordReader, Stream};
 use crate::sonar::protocol::Message;
@@ -38,6 +40,8 @@ pub struct OfflineRun {
     pub overhead: Option<OverheadStats>,
     /// What came of each keyframe's query, in keyframe order.
     pub overhead_outcomes: Vec<OverheadOutcome>,
+    /// Where the localisation in the map ended, and what it decided on the way.
+    pub localisation: Option<(LocalisationState, LocalisationReport)>,
     pub compass: CompassStats,
 }
 
@@ -68,6 +72,15 @@ impl OfflineRun {
         }
         t
     }
+}
+
+/// Whether a registration saw structure the map has and gave no measurement (a measurement is
+/// judged by the gate, which the localisation sees through the accepted factors).
+fn saw_structure(o: &OverheadOutcome) -> bool {
+    matches!(
+        o.result,
+        Err("correction too large" | "overlap too small" | "ambiguous" | "icp failed" | "vessels disagree")
+    ) || o.result.is_ok()
 }
 
 /// At most this many lost DVL reports in a row are bridged by count (2 s at 5 Hz); a longer loss
@@ -218,6 +231,8 @@ pub struct Feeder {
     last_speed_estimate: Option<f64>,
     overhead: Option<(OverheadWorker, OverheadStats)>,
     overhead_outcomes: Vec<OverheadOutcome>,
+    /// The global matcher's localisation in the map, with a map.
+    localisation: Option<Localisation>,
     /// The latest time handed out by [`Feeder::time_at`]: estimates never go back.
     latest_time: f64,
     /// Pings (time, image) waiting for the dead reckoning to cover them.
@@ -300,16 +315,23 @@ impl Feeder {
             last_speed_estimate: None,
             overhead: None,
             overhead_outcomes: Vec::new(),
+            localisation: None,
             latest_time: f64::NEG_INFINITY,
             waiting_pings: Default::default(),
             settling: Default::default(),
         }
     }
 
-    /// Anchors SLAM at the map's initial fix and, with a map, adds the overhead-image factors.
+    /// Anchors SLAM at the map's initial fix and, with a map, adds the overhead-image factors
+    /// and the global matcher's localisation.
     pub fn aid(&mut self, aiding: MapAiding) {
         self.slam.set_initial_fix(aiding.fix);
         if let Some(source) = aiding.overhead {
+            let c = self.slam.config().localisation;
+            if c.enable {
+                let matcher = CorrelativeMatcher::new(&source.map, c.matcher);
+                self.localisation = Some(Localisation::new(c, matcher, &self.slam));
+            }
             let p = &self.slam.config().projection;
             let mount = Pose2::new(p.sonar_x_m, p.sonar_y_m, p.sonar_yaw_deg.to_radians());
             let aid = OverheadAiding::new(source, mount, aiding.clock);
@@ -330,8 +352,23 @@ impl Feeder {
             if let Ok(f) = &o.result {
                 self.slam.queue_global_measurement(f.measurement);
             }
+            if let Some(l) = &mut self.localisation {
+                l.registration(saw_structure(&o));
+            }
             self.overhead_outcomes.push(o);
         }
+    }
+
+    /// The localisation's step at keyframe `k`, then its overhead-image query (none while the
+    /// estimate is in no map frame).
+    fn after_keyframe(&mut self, k: usize) {
+        if let Some(l) = &mut self.localisation {
+            l.after_keyframe(&mut self.slam, k);
+            if !l.registers() {
+                return;
+            }
+        }
+        self.query_overhead(k);
     }
 
     fn query_overhead(&mut self, k: usize) {
@@ -472,7 +509,7 @@ impl Feeder {
             let Some((t, img)) = self.waiting_pings.pop_front() else { break };
             self.take_overhead_outcomes(t);
             if let Some(k) = self.slam.add_ping(t, &img) {
-                self.query_overhead(k);
+                self.after_keyframe(k);
                 made.push(k);
             }
         }
@@ -550,6 +587,11 @@ impl Feeder {
     /// The SLAM's time of `arrival_s`, for a look at the state (the estimates' clock stays).
     pub fn time_of(&self, arrival_s: f64) -> f64 {
         self.clock.at(arrival_s).max(self.latest_time)
+    }
+
+    /// The localisation in the map, when a map aids the run.
+    pub fn localisation(&self) -> Option<&Localisation> {
+        self.localisation.as_ref()
     }
 
     /// The overhead-image registrations taken into the graph so far, and their counts.
@@ -630,6 +672,7 @@ impl Feeder {
         OfflineRun {
             overhead,
             overhead_outcomes: outcomes,
+            localisation: self.localisation.map(|l| (l.state(), l.report().clone())),
             duration_s: self.first.map_or(0.0, |f| (self.last - f) as f64 * 1e-9),
             sonar_pings: self.pings,
             mavlink_frames: self.mavlink.frames,

@@ -28,6 +28,9 @@ pub struct SlamReport {
     pub slam_absolute_metrics: Option<AbsoluteMetrics>,
     /// Overhead-image aiding: queries, registrations, rejections by reason, seconds per stage.
     pub overhead: Option<crate::overhead::OverheadStats>,
+    /// The localisation in the map by the global matcher: its last state, its searches and
+    /// decisions.
+    pub localisation: Option<LocalisationSummary>,
     /// The absolute (OI) factors: received, accepted, rejected by reason.
     pub global_factors: super::global::GlobalStats,
     /// The compass's heading bias as the graph estimates it, when the graph models one.
@@ -35,6 +38,13 @@ pub struct SlamReport {
     /// The gyro's bias about the vertical at the last keyframe as the graph estimates it, deg/s.
     pub gyro_bias_deg_s: Option<f64>,
     pub wall_time_s: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LocalisationSummary {
+    pub state: super::localise::LocalisationState,
+    #[serde(flatten)]
+    pub report: super::localise::LocalisationReport,
 }
 
 /// The estimated heading bias over the run, degrees.
@@ -79,6 +89,10 @@ pub fn report(run: &OfflineRun, recording: &Path, wall_time_s: f64) -> SlamRepor
             .then(|| evaluate_absolute(&run.keyframe_trajectory(), &run.truth).ok())
             .flatten(),
         overhead: run.overhead.clone(),
+        localisation: run
+            .localisation
+            .as_ref()
+            .map(|(state, report)| LocalisationSummary { state: *state, report: report.clone() }),
         global_factors: run.slam.global().stats.clone(),
         heading_bias_deg: HeadingBiasSummary::of(&run.slam.heading_biases()),
         gyro_bias_deg_s: run.slam.gyro_bias().map(f64::to_degrees),

@@ -88,13 +88,18 @@ pub fn map_check(file: &Path, preview: Option<PathBuf>) -> Result<()> {
             removed(2)
         );
     }
-    println!(
-        "  initial fix north {:.2} m, east {:.2} m, heading {:.1} deg (sigma {} m, {} deg)",
-        c.initial_north_m, c.initial_east_m, c.initial_heading_deg, c.initial_sigma_m, c.initial_sigma_deg
-    );
-    let fix = Point2::new(c.initial_north_m, c.initial_east_m);
-    if !m.contains(fix) {
-        println!("  warning: the initial fix lies outside the mask");
+    let heading = c.initial_heading_deg.map_or("the compass's".to_string(), |h| format!("{h:.1} deg"));
+    match c.initial_north_m.zip(c.initial_east_m) {
+        Some((north, east)) => {
+            println!(
+                "  initial fix north {north:.2} m, east {east:.2} m, heading {heading} (sigma {} m, {} deg)",
+                c.initial_sigma_m, c.initial_sigma_deg
+            );
+            if !m.contains(Point2::new(north, east)) {
+                println!("  warning: the initial fix lies outside the mask");
+            }
+        }
+        None => println!("  no initial position: the sonar localises in the whole map first; heading {heading}"),
     }
     let preview = preview.unwrap_or_else(|| file.with_file_name(format!("{}-preview.png", file_stem(file))));
     save_png(&m.preview(1024), &preview)?;

@@ -1,0 +1,442 @@
+//! Localisation in the map without a good fix, and finding the way back when lost. The global
+//! matcher ([`CorrelativeMatcher`]) is asked, every few keyframes, where the local submap (the
+//! last tens of metres of keyframes' CFAR points, placed by the SLAM's own poses) lies in the
+//! structure map: the whole harbour when no position is known, else the estimate's 3-sigma
+//! window. The compass narrows the headings searched to `compass_trust_deg` either side.
+//!
+//! A hypothesis is kept as the rigid motion from the graph's frame to the map's, so that it is
+//! followed through the odometry for free, and one is accepted only when it is clearly the best
+//! (its score `min_ratio` times the second's, and at least `accept_score`) in `confirmations`
+//! searches in a row that agree on where it puts the vehicle. A repetitive marina's equal
+//! hypotheses, another harbour's low scores, and a map that fits nowhere never pass; the state
+//! stays "localising" and nothing goes to the autopilot in the map's frame.
+//!
+//! Once localised, the overhead-image factors take over. When the sonar keeps seeing structure
+//! the registrations cannot place (`lost_after_failures` in a row with no factor accepted), or
+//! the estimate's position sigma outgrows `lost_sigma_m`, the state is "lost" and the matcher
+//! searches again within the estimate's 3 sigma and `relocalise_margin_m` (at most
+//! `relocalise_within_m`) and within 3 of the compass's
+//! stated sigmas of its heading, with the same rule made stricter (`relocalise_min_ratio`): the
+//! way back contradicts what the graph held. An answer that agrees with the estimate confirms it; one that does not relocalises the graph
+//! (`Slam::anchor`), the fix and the factors that put it there withdrawn.
+//!
+//! Pure and deterministic, as the rest of the SLAM: no clock, the same keyframes give the same
+//! decisions.
+
+use super::driver::Slam;
+use super::global::GlobalMeasurement;
+use super::projection::voxel_downsample;
+use crate::geometry::{Mat3, Point2, Pose2, Tangent, wrap_angle};
+use crate::overhead::matcher::{CorrelativeMatcher, Hypothesis, MatcherConfig, SearchWindow, View};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LocalisationConfig {
+    /// Localise with the global matcher where the fix is missing or loose, and watch for being
+    /// lost (with a map only).
+    pub enable: bool,
+    /// A fix this good (sigmas, m and degrees) is taken as localised at once: the overhead-image
+    /// registration's own search covers it (the paper's 1 m / 1 deg).
+    pub trust_fix_m: f64,
+    pub trust_fix_deg: f64,
+    /// The submap: keyframes back along the track over this much travel, metres; no search
+    /// before `min_travel_m`, or with fewer than `min_submap_points` after a voxel filter.
+    pub submap_travel_m: f64,
+    pub min_travel_m: f64,
+    pub submap_voxel_m: f64,
+    pub min_submap_points: usize,
+    /// A keyframe with this many CFAR points sees structure (for the time to localise).
+    pub structure_points: usize,
+    /// Searches while localising or lost: every this many keyframes.
+    pub search_every_keyframes: usize,
+    /// How far the compass heading is trusted, degrees either side: the matcher's angular window
+    /// for the first localisation (a search for the way back trusts it as the graph does: 3 of
+    /// `[noise] heading_bias_sigma_deg`).
+    pub compass_trust_deg: f64,
+    /// Acceptance: the best hypothesis scores at least this (mean likelihood of the submap's
+    /// points, 0 to 1) and at least `min_ratio` times the second's, in `confirmations` or more
+    /// searches in a row that agree within `agree_m` and `agree_deg`, until the product of their
+    /// ratios reaches `evidence_ratio`: a clear answer at once, a narrow one held for longer.
+    pub accept_score: f64,
+    pub min_ratio: f64,
+    pub confirmations: usize,
+    pub evidence_ratio: f64,
+    /// A hypothesis is dropped where less than `min_seen` of the waterline the map predicts in
+    /// the submap's views lies within `seen_within_m` of its returns
+    /// (`CorrelativeMatcher::predicted_seen`).
+    pub min_seen: f64,
+    pub seen_within_m: f64,
+    pub agree_m: f64,
+    pub agree_deg: f64,
+    /// Added to the matcher's covariance when an answer anchors the graph (sigmas: m, m, deg).
+    pub anchor_sigmas: [f64; 3],
+    /// Lost: this many registrations in a row that saw structure and gave no accepted factor.
+    pub lost_after_failures: usize,
+    /// Lost: the estimate's position sigma (root of the position block's trace) above this, m.
+    pub lost_sigma_m: f64,
+    /// How far from the estimate a search for the way back looks, metres (north and east either
+    /// side): `relocalise_margin_m` wider than the estimate's 3 sigma, but never beyond
+    /// `relocalise_within_m`, as the sigma grows without bound while nothing registers. An
+    /// estimate or a fix that is off by more than that cannot be told from a map whose
+    /// georeference is that far off, which must never be taken.
+    pub relocalise_margin_m: f64,
+    pub relocalise_within_m: f64,
+    /// The way back contradicts what the graph held: each of its searches must score this well
+    /// and be this clear (`accept_score` and `min_ratio` for the first localisation, where
+    /// nothing is contradicted). On the fly-throughs the true ways back score 0.69 to 0.83 with
+    /// ratios of 1.23 to 1.40; a map 30 m off fitted at 0.54 and 0.58 (docs/results.md).
+    pub relocalise_accept_score: f64,
+    pub relocalise_min_ratio: f64,
+    pub matcher: MatcherConfig,
+}
+
+impl Default for LocalisationConfig {
+    fn default() -> Self {
+        Self {
+            enable: true,
+            trust_fix_m: 2.0,
+            trust_fix_deg: 5.0,
+            submap_travel_m: 60.0,
+            min_travel_m: 15.0,
+            submap_voxel_m: 0.5,
+            min_submap_points: 300,
+            structure_points: 30,
+            search_every_keyframes: 3,
+            compass_trust_deg: 10.0,
+            accept_score: 0.5,
+            min_ratio: 1.03,
+            confirmations: 3,
+            evidence_ratio: 1.5,
+            min_seen: 0.3,
+            seen_within_m: 1.0,
+            agree_m: 2.0,
+            agree_deg: 3.0,
+            anchor_sigmas: [0.5, 0.5, 1.0],
+            lost_after_failures: 20,
+            lost_sigma_m: 5.0,
+            relocalise_margin_m: 15.0,
+            relocalise_within_m: 25.0,
+            relocalise_accept_score: 0.65,
+            relocalise_min_ratio: 1.2,
+            matcher: MatcherConfig::default(),
+        }
+    }
+}
+
+/// Where the estimate stands against the map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LocalisationState {
+    /// Not yet in the map's frame: searching, nothing sent in it.
+    Localising,
+    /// In the map's frame: from a good fix or an accepted hypothesis.
+    Localised,
+    /// In the map's frame but doubted: searching for the way back, the estimate still sent.
+    Lost,
+}
+
+impl LocalisationState {
+    pub fn describe(&self) -> &'static str {
+        match self {
+            Self::Localising => "localising",
+            Self::Localised => "localised",
+            Self::Lost => "lost",
+        }
+    }
+}
+
+/// What a search decided, when it decided something.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Decision {
+    /// The first answer accepted: the graph anchored in the map.
+    Localised,
+    /// Registrations kept failing or the uncertainty grew: searching again.
+    Lost,
+    /// The way back agreed with the estimate: nothing moved.
+    Confirmed,
+    /// The way back disagreed: the graph moved onto it.
+    Relocalised,
+}
+
+/// One decision, for the report and the page.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LocalisationEvent {
+    pub time: f64,
+    pub keyframe: usize,
+    pub decision: Decision,
+    /// The keyframe's pose in the map frame that was accepted (or the estimate, when lost).
+    pub north_m: f64,
+    pub east_m: f64,
+    pub heading_deg: f64,
+    /// The best hypothesis's score and its ratio to the second's (0 when lost).
+    pub score: f64,
+    pub ratio: f64,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct LocalisationReport {
+    pub searches: u64,
+    /// Searches whose best hypothesis was clear (score and ratio) but not yet confirmed.
+    pub clear_searches: u64,
+    /// The first keyframe that saw structure (`structure_points`), seconds.
+    pub first_structure_time: Option<f64>,
+    pub events: Vec<LocalisationEvent>,
+}
+
+/// The leading hypothesis of the last clear search, as the motion from the graph's frame to the
+/// map's; how many clear searches in a row have agreed on it, and the product of their ratios.
+#[derive(Debug, Clone, Copy)]
+struct Leader {
+    offset: Pose2,
+    streak: usize,
+    evidence: f64,
+}
+
+pub struct Localisation {
+    config: LocalisationConfig,
+    matcher: CorrelativeMatcher,
+    state: LocalisationState,
+    /// No position was known: the first search covers the whole map.
+    unknown_position: bool,
+    leader: Option<Leader>,
+    last_search: Option<usize>,
+    /// Registrations since the last accepted factor that saw structure and gave none.
+    failures: usize,
+    accepted_seen: usize,
+    /// The last search's hypotheses, map frame.
+    hypotheses: Vec<Hypothesis>,
+    report: LocalisationReport,
+}
+
+impl Localisation {
+    /// Localising from `slam`'s initial fix: localised at once where the fix is within
+    /// `trust_fix_*`, else searching (its window, or the whole map without a position).
+    pub fn new(config: LocalisationConfig, matcher: CorrelativeMatcher, slam: &Slam) -> Self {
+        let fix = slam.initial_fix();
+        let unknown_position = fix.is_none_or(|f| f.position.is_none());
+        let trusted = fix.is_some_and(|f| {
+            f.position.is_some()
+                && f.sigmas[0].max(f.sigmas[1]) <= config.trust_fix_m
+                && f.sigmas[2].to_degrees() <= config.trust_fix_deg
+        });
+        let state = if trusted { LocalisationState::Localised } else { LocalisationState::Localising };
+        Self {
+            config,
+            matcher,
+            state,
+            unknown_position,
+            leader: None,
+            last_search: None,
+            failures: 0,
+            accepted_seen: 0,
+            hypotheses: Vec::new(),
+            report: LocalisationReport::default(),
+        }
+    }
+
+    pub fn state(&self) -> LocalisationState {
+        self.state
+    }
+
+    /// The last search's hypotheses (map frame), best first.
+    pub fn hypotheses(&self) -> &[Hypothesis] {
+        &self.hypotheses
+    }
+
+    pub fn report(&self) -> &LocalisationReport {
+        &self.report
+    }
+
+    /// Whether keyframes should be registered to the overhead map: not while the estimate is
+    /// in no map frame.
+    pub fn registers(&self) -> bool {
+        self.state != LocalisationState::Localising
+    }
+
+    /// A registration of a keyframe came back: `failed` when the sonar saw structure the map has
+    /// there and no measurement came of it (or one that the gate will judge: counted until a
+    /// factor is accepted).
+    pub fn registration(&mut self, failed: bool) {
+        if failed {
+            self.failures += 1;
+        }
+    }
+
+    /// After keyframe `k` (the newest) entered the graph: watch for being lost, search when due,
+    /// and anchor or relocalise on an accepted answer.
+    pub fn after_keyframe(&mut self, slam: &mut Slam, k: usize) -> Option<Decision> {
+        let c = self.config;
+        let kf = &slam.keyframes()[k];
+        if self.report.first_structure_time.is_none() && kf.points.len() >= c.structure_points {
+            self.report.first_structure_time = Some(kf.time);
+        }
+        let accepted = slam.global().accepted.len();
+        if accepted != self.accepted_seen {
+            self.failures = 0;
+            self.accepted_seen = accepted;
+        }
+        let due = self.last_search.is_none_or(|last| k >= last + c.search_every_keyframes.max(1));
+        if self.state == LocalisationState::Localised {
+            let uncertain = due && {
+                self.last_search = Some(k);
+                slam.latest_covariance().is_some_and(|cov| position_sigma(&cov) > c.lost_sigma_m)
+            };
+            if self.failures < c.lost_after_failures && !uncertain {
+                return None;
+            }
+            self.state = LocalisationState::Lost;
+            self.leader = None;
+            self.last_search = None;
+            let pose = slam.values().at(k);
+            self.event(slam, k, Decision::Lost, pose, 0.0, 0.0);
+            return Some(Decision::Lost);
+        }
+        if !due {
+            return None;
+        }
+        let (submap, views) = self.submap(slam, k)?;
+        self.last_search = Some(k);
+        let window = self.window(slam, k);
+        let found = self.matcher.search(&submap, &window);
+        self.report.searches += 1;
+        // What the map predicts in view must have been heard: a hypothesis that puts the vehicle
+        // beside structure the sonar never saw is none.
+        self.hypotheses = found
+            .into_iter()
+            .filter(|h| {
+                self.matcher.predicted_seen(&h.pose, &views, &submap, c.seen_within_m).is_some_and(|s| s >= c.min_seen)
+            })
+            .collect();
+        let Some(&best) = self.hypotheses.first() else {
+            self.leader = None;
+            return None;
+        };
+        let second = self.hypotheses.get(1).map_or(self.matcher.config().min_score, |h| h.score);
+        let ratio = best.score / second.max(1e-9);
+        let estimate = slam.values().at(k);
+        let (min_score, min_ratio) = match self.state {
+            LocalisationState::Lost => (c.relocalise_accept_score, c.relocalise_min_ratio),
+            _ => (c.accept_score, c.min_ratio),
+        };
+        if best.score < min_score || ratio < min_ratio {
+            self.leader = None;
+            return None;
+        }
+        self.report.clear_searches += 1;
+        let offset = best.pose.compose(&estimate.inverse());
+        let (streak, evidence) = match self.leader {
+            Some(l) if self.agree(&l.offset.compose(&estimate), &best.pose) => (l.streak + 1, l.evidence * ratio),
+            _ => (1, ratio),
+        };
+        self.leader = Some(Leader { offset, streak, evidence });
+        if streak < c.confirmations.max(1) || evidence < c.evidence_ratio {
+            return None;
+        }
+        self.leader = None;
+        self.failures = 0;
+        let floor = Tangent::new(
+            c.anchor_sigmas[0].powi(2),
+            c.anchor_sigmas[1].powi(2),
+            c.anchor_sigmas[2].to_radians().powi(2),
+        );
+        let m =
+            GlobalMeasurement { key: k, pose: best.pose, covariance: best.covariance + Mat3::from_diagonal(&floor) };
+        let decision = match self.state {
+            LocalisationState::Lost if self.agree(&estimate, &best.pose) => Decision::Confirmed,
+            LocalisationState::Lost => {
+                slam.anchor(m, true);
+                Decision::Relocalised
+            }
+            _ => {
+                slam.anchor(m, false);
+                Decision::Localised
+            }
+        };
+        self.state = LocalisationState::Localised;
+        self.unknown_position = false;
+        self.event(slam, k, decision, best.pose, best.score, ratio);
+        Some(decision)
+    }
+
+    fn event(&mut self, slam: &Slam, k: usize, decision: Decision, pose: Pose2, score: f64, ratio: f64) {
+        self.report.events.push(LocalisationEvent {
+            time: slam.keyframes()[k].time,
+            keyframe: k,
+            decision,
+            north_m: pose.x,
+            east_m: pose.y,
+            heading_deg: pose.yaw.to_degrees(),
+            score,
+            ratio,
+        });
+    }
+
+    fn agree(&self, a: &Pose2, b: &Pose2) -> bool {
+        a.translation().distance(b.translation()) <= self.config.agree_m
+            && wrap_angle(a.yaw - b.yaw).abs() <= self.config.agree_deg.to_radians()
+    }
+
+    /// The points of the keyframes over the last `submap_travel_m` of track, in keyframe `k`'s
+    /// frame by the graph's poses, voxel-filtered; None when too short or too sparse.
+    fn submap(&self, slam: &Slam, k: usize) -> Option<(Vec<Point2>, Vec<View>)> {
+        let c = &self.config;
+        let values = slam.values();
+        let (mut first, mut travel) = (k, 0.0);
+        while first > 0 && travel < c.submap_travel_m {
+            travel += values.at(first).translation().distance(values.at(first - 1).translation());
+            first -= 1;
+        }
+        if travel < c.min_travel_m {
+            return None;
+        }
+        let to_k = values.at(k).inverse();
+        let p = &slam.config().projection;
+        let mount = Pose2::new(p.sonar_x_m, p.sonar_y_m, p.sonar_yaw_deg.to_radians());
+        let views = (first..=k)
+            .map(|j| View { sonar: to_k.compose(&values.at(j)).compose(&mount), fan: slam.keyframes()[j].fan })
+            .collect();
+        let points: Vec<Point2> = (first..=k)
+            .flat_map(|j| {
+                let t = to_k.compose(&values.at(j));
+                slam.keyframes()[j].points.iter().map(move |p| t.transform_point(*p))
+            })
+            .collect();
+        let points = voxel_downsample(&points, c.submap_voxel_m);
+        (points.len() >= c.min_submap_points).then_some((points, views))
+    }
+
+    /// The whole map while no position is known, the estimate's 3-sigma box widened by
+    /// `relocalise_margin_m` (at most `relocalise_within_m`) when lost and by `agree_m`
+    /// otherwise; headings within the compass's
+    /// trust of its heading at the keyframe, or all of them without one.
+    fn window(&self, slam: &mut Slam, k: usize) -> SearchWindow {
+        let c = &self.config;
+        let estimate = slam.values().at(k);
+        let compass = slam.compass_at(slam.keyframes()[k].time);
+        let centre = Pose2::new(estimate.x, estimate.y, compass.unwrap_or(estimate.yaw));
+        // The way back contradicts the graph: the compass is trusted as the graph trusts it.
+        let trust = match self.state {
+            LocalisationState::Lost => {
+                3.0 * slam.config().noise.heading_bias_sigma_deg.max(slam.config().noise.heading_sigma_deg)
+            }
+            _ => c.compass_trust_deg,
+        };
+        let half_angle_rad = compass.map(|_| trust.to_radians());
+        if self.unknown_position {
+            return SearchWindow { centre, half_extent_m: None, half_angle_rad };
+        }
+        let half = |sigma: f64| match self.state {
+            LocalisationState::Lost => (3.0 * sigma + c.relocalise_margin_m).min(c.relocalise_within_m),
+            _ => 3.0 * sigma + c.agree_m,
+        };
+        let cov = slam.latest_covariance().unwrap_or_else(Mat3::zeros);
+        let half_extent_m = [half(cov[(0, 0)].max(0.0).sqrt()), half(cov[(1, 1)].max(0.0).sqrt())];
+        SearchWindow { centre, half_extent_m: Some(half_extent_m), half_angle_rad }
+    }
+}
+
+fn position_sigma(cov: &Mat3) -> f64 {
+    (cov[(0, 0)] + cov[(1, 1)]).max(0.0).sqrt()
+}
