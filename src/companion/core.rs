@@ -15,6 +15,7 @@ use crate::overhead::Georeference;
 use crate::overhead::OverheadSource;
 use crate::record::Stream;
 use crate::slam::compass::{HeadingSource, HeadingStatus};
+use crate::slam::localise::{Decision, LocalisationState};
 use crate::slam::offline::{Feeder, MapAiding, OfflineRun};
 use crate::sonar::protocol::StatusMessage;
 use mavlink::dialects::ardupilotmega as mav;
@@ -86,6 +87,8 @@ pub struct Companion {
     recent_estimates: std::collections::VecDeque<f64>,
     /// The latest EKF_STATUS_REPORT: when, its flags, its horizontal position variance.
     ekf: Option<(f64, mav::EkfStatusFlags, f32)>,
+    /// The localisation's state last told.
+    localisation_told: Option<LocalisationState>,
     /// The heading's status last told, and whether the pilot was told it is known.
     heading_told: Option<HeadingStatus>,
     heading_announced: bool,
@@ -122,6 +125,7 @@ impl Companion {
             track: Track::default(),
             recent_estimates: Default::default(),
             ekf: None,
+            localisation_told: None,
             heading_told: None,
             heading_announced: false,
             config,
@@ -162,6 +166,7 @@ impl Companion {
             self.take_sonar_status(bytes);
         }
         self.tell_heading();
+        self.tell_localisation();
         let mut step = Step::default();
         if !fed.keyframes.is_empty() {
             self.keyframe_covariance = self.feeder.slam.latest_covariance();
@@ -281,6 +286,33 @@ impl Companion {
         self.heading_told = Some(status);
     }
 
+    /// The pilot hears each change of the localisation's state: what goes to EKF3 hangs on it.
+    fn tell_localisation(&mut self) {
+        let Some(l) = self.feeder.localisation() else { return };
+        let state = l.state();
+        if self.localisation_told == Some(state) {
+            return;
+        }
+        let told = self.localisation_told.replace(state);
+        let last = l.report().events.last().map(|e| e.decision);
+        self.session.say(match state {
+            LocalisationState::Localising => {
+                Notice::warning("oislam: localising in the map, no estimates until the sonar finds where it is")
+            }
+            LocalisationState::Localised if told.is_none() => Notice::info("oislam: localised by the initial fix"),
+            LocalisationState::Localised if last == Some(Decision::Relocalised) => {
+                Notice::warning("oislam: relocalised in the map; the estimate jumped (EKF3 reset)")
+            }
+            LocalisationState::Localised if last == Some(Decision::Confirmed) => {
+                Notice::info("oislam: the map confirms the estimate")
+            }
+            LocalisationState::Localised => Notice::info("oislam: localised in the map; estimates start"),
+            LocalisationState::Lost => {
+                Notice::warning("oislam: the map and the sonar disagree; searching the map again")
+            }
+        });
+    }
+
     fn take_sonar_status(&mut self, bytes: &[u8]) {
         let Ok(status) = StatusMessage::decode(bytes) else {
             self.session.say(Notice::log(format!("sonar status datagram of {} bytes ignored", bytes.len())));
@@ -323,6 +355,11 @@ impl Companion {
         // SLAM keeps the autopilot's pace, which a log played in fast outruns the wall clock by.
         let ts = self.feeder.time_at(t);
         let slam = &self.feeder.slam;
+        // With a map, only a position in its frame goes out: none while the sonar is still
+        // localising without a fix (EKF3 then has no position, which the pilot sees).
+        if self.map.is_some() && !slam.is_anchored() {
+            return None;
+        }
         let dr = slam.dead_reckoning().pose_at(ts)?;
         let pose = slam.estimate_at(ts)?;
         // The last keyframe's marginal (the prior's before the first), widened by the dead

@@ -184,7 +184,7 @@ pub struct SlamConfig {
     pub overhead: crate::overhead::OverheadConfig,
     /// Localisation in the map by the global matcher where the fix is missing or loose, and
     /// the way back when lost (used when a map is given).
-    pub localisation: super::localise::LocalisationConfig,
+    pub localisation: super::localise::config::LocalisationConfig,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

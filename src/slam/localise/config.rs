@@ -1,0 +1,98 @@
+//! The localisation's settings: apart from its driver, as `SlamConfig` holds them.
+
+use crate::overhead::matcher::MatcherConfig;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LocalisationConfig {
+    /// Localise with the global matcher where the fix is missing or loose, and watch for being
+    /// lost (with a map only).
+    pub enable: bool,
+    /// A fix this good (sigmas, m and degrees) is taken as localised at once: the overhead-image
+    /// registration's own search covers it (the paper's 1 m / 1 deg).
+    pub trust_fix_m: f64,
+    pub trust_fix_deg: f64,
+    /// The submap: keyframes back along the track over this much travel, metres; no search
+    /// before `min_travel_m`, or with fewer than `min_submap_points` after a voxel filter.
+    pub submap_travel_m: f64,
+    pub min_travel_m: f64,
+    pub submap_voxel_m: f64,
+    pub min_submap_points: usize,
+    /// A keyframe with this many CFAR points sees structure (for the time to localise).
+    pub structure_points: usize,
+    /// Searches while localising or lost: every this many keyframes.
+    pub search_every_keyframes: usize,
+    /// How far the compass heading is trusted, degrees either side: the matcher's angular window
+    /// for the first localisation (a search for the way back trusts it as the graph does: 3 of
+    /// `[noise] heading_bias_sigma_deg`).
+    pub compass_trust_deg: f64,
+    /// Acceptance: the best hypothesis scores at least this (mean likelihood of the submap's
+    /// points, 0 to 1) and at least `min_ratio` times the second's, in `confirmations` or more
+    /// searches in a row that agree within `agree_m` and `agree_deg`, until the product of their
+    /// ratios reaches `evidence_ratio`: a clear answer at once, a narrow one held for longer.
+    pub accept_score: f64,
+    pub min_ratio: f64,
+    pub confirmations: usize,
+    pub evidence_ratio: f64,
+    /// A hypothesis is dropped where less than `min_seen` of the waterline the map predicts in
+    /// the submap's views lies within `seen_within_m` of its returns
+    /// (`CorrelativeMatcher::predicted_seen`).
+    pub min_seen: f64,
+    pub seen_within_m: f64,
+    pub agree_m: f64,
+    pub agree_deg: f64,
+    /// Added to the matcher's covariance when an answer anchors the graph (sigmas: m, m, deg).
+    pub anchor_sigmas: [f64; 3],
+    /// Lost: this many registrations in a row that saw structure and gave no accepted factor.
+    pub lost_after_failures: usize,
+    /// Lost: the estimate's position sigma (root of the position block's trace) above this, m.
+    pub lost_sigma_m: f64,
+    /// How far from the estimate a search for the way back looks, metres (north and east either
+    /// side): `relocalise_margin_m` wider than the estimate's 3 sigma, but never beyond
+    /// `relocalise_within_m`, as the sigma grows without bound while nothing registers. An
+    /// estimate or a fix that is off by more than that cannot be told from a map whose
+    /// georeference is that far off, which must never be taken.
+    pub relocalise_margin_m: f64,
+    pub relocalise_within_m: f64,
+    /// The way back contradicts what the graph held: each of its searches must score this well
+    /// and be this clear (`accept_score` and `min_ratio` for the first localisation, where
+    /// nothing is contradicted). On the fly-throughs the true ways back score 0.69 to 0.83 with
+    /// ratios of 1.23 to 1.40; a map 30 m off fitted at 0.54 and 0.58 (docs/results.md).
+    pub relocalise_accept_score: f64,
+    pub relocalise_min_ratio: f64,
+    pub matcher: MatcherConfig,
+}
+
+impl Default for LocalisationConfig {
+    fn default() -> Self {
+        Self {
+            enable: true,
+            trust_fix_m: 2.0,
+            trust_fix_deg: 5.0,
+            submap_travel_m: 60.0,
+            min_travel_m: 15.0,
+            submap_voxel_m: 0.5,
+            min_submap_points: 300,
+            structure_points: 30,
+            search_every_keyframes: 3,
+            compass_trust_deg: 10.0,
+            accept_score: 0.5,
+            min_ratio: 1.03,
+            confirmations: 3,
+            evidence_ratio: 1.5,
+            min_seen: 0.3,
+            seen_within_m: 1.0,
+            agree_m: 2.0,
+            agree_deg: 3.0,
+            anchor_sigmas: [0.5, 0.5, 1.0],
+            lost_after_failures: 20,
+            lost_sigma_m: 5.0,
+            relocalise_margin_m: 15.0,
+            relocalise_within_m: 25.0,
+            relocalise_accept_score: 0.65,
+            relocalise_min_ratio: 1.2,
+            matcher: MatcherConfig::default(),
+        }
+    }
+}
