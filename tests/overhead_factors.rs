@@ -93,6 +93,9 @@ fn check_no_worse(name: &str, mask: Arc<OverheadMap>, m: &Mission, bound: f64) {
 fn no_worse(name: &str, run: &OfflineRun, m: &Mission, bound: f64) {
     let a = absolute(run);
     let g = &run.slam.global().stats;
+    if let Some((state, report)) = &run.localisation {
+        eprintln!("{name}: localisation {state:?}, {:?}", report.events);
+    }
     eprintln!(
         "{name}: map-frame MAE {:.3} m (baseline {:.3} m); OI accepted {}, rejected {:?}, registrations {:?}",
         a.position_mae_m,

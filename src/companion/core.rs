@@ -89,6 +89,7 @@ pub struct Companion {
     ekf: Option<(f64, mav::EkfStatusFlags, f32)>,
     /// The localisation's state last told.
     localisation_told: Option<LocalisationState>,
+    gave_up_told: bool,
     /// The heading's status last told, and whether the pilot was told it is known.
     heading_told: Option<HeadingStatus>,
     heading_announced: bool,
@@ -126,6 +127,7 @@ impl Companion {
             recent_estimates: Default::default(),
             ekf: None,
             localisation_told: None,
+            gave_up_told: false,
             heading_told: None,
             heading_announced: false,
             config,
@@ -290,6 +292,13 @@ impl Companion {
     fn tell_localisation(&mut self) {
         let Some(l) = self.feeder.localisation() else { return };
         let state = l.state();
+        let gave_up = l.report().events.last().is_some_and(|e| e.decision == Decision::GaveUp);
+        if gave_up && !self.gave_up_told {
+            self.gave_up_told = true;
+            self.session.say(Notice::warning(
+                "oislam: the map and the sonar disagree for good; dead reckoning from here, its sigma growing",
+            ));
+        }
         if self.localisation_told == Some(state) {
             return;
         }

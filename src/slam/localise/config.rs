@@ -24,8 +24,7 @@ pub struct LocalisationConfig {
     /// Searches while localising or lost: every this many keyframes.
     pub search_every_keyframes: usize,
     /// How far the compass heading is trusted, degrees either side: the matcher's angular window
-    /// for the first localisation (a search for the way back trusts it as the graph does: 3 of
-    /// `[noise] heading_bias_sigma_deg`).
+    /// for the first localisation.
     pub compass_trust_deg: f64,
     /// Acceptance: the best hypothesis scores at least this (mean likelihood of the submap's
     /// points, 0 to 1) and at least `min_ratio` times the second's, in `confirmations` or more
@@ -60,6 +59,13 @@ pub struct LocalisationConfig {
     /// nothing is contradicted). On the fly-throughs the true ways back score 0.69 to 0.83 with
     /// ratios of 1.23 to 1.40; a map 30 m off fitted at 0.54 and 0.58 (docs/results.md).
     pub relocalise_accept_score: f64,
+    /// The way back's headings, degrees either side of the compass: a map turned by a few
+    /// degrees fits a submap a few metres off as well as the truth does (a mask turned 5 deg
+    /// about its centre was taken at 2.8 deg, at 3 deg), so only a heading the compass holds to
+    /// is searched. A compass worse than this leaves the vehicle lost, not misplaced.
+    pub relocalise_heading_deg: f64,
+    /// Keyframes the way back is searched for before it is given up for the dive.
+    pub relocalise_keyframes: usize,
     pub relocalise_min_ratio: f64,
     pub matcher: MatcherConfig,
 }
@@ -91,6 +97,8 @@ impl Default for LocalisationConfig {
             relocalise_margin_m: 15.0,
             relocalise_within_m: 25.0,
             relocalise_accept_score: 0.65,
+            relocalise_heading_deg: 2.0,
+            relocalise_keyframes: 30,
             relocalise_min_ratio: 1.2,
             matcher: MatcherConfig::default(),
         }

@@ -15,10 +15,12 @@
 //! the registrations cannot place (`lost_after_failures` in a row with no factor accepted), or
 //! the estimate's position sigma outgrows `lost_sigma_m`, the state is "lost" and the matcher
 //! searches again within the estimate's 3 sigma and `relocalise_margin_m` (at most
-//! `relocalise_within_m`) and within 3 of the compass's
-//! stated sigmas of its heading, with the same rule made stricter (`relocalise_min_ratio`): the
-//! way back contradicts what the graph held. An answer that agrees with the estimate confirms it; one that does not relocalises the graph
-//! (`Slam::anchor`), the fix and the factors that put it there withdrawn.
+//! `relocalise_within_m`) and within `relocalise_heading_deg` of the compass, with the same rule made stricter (`relocalise_*`): the way
+//! back contradicts what the graph held. An answer that agrees with the estimate confirms it; one
+//! that does not relocalises the graph (`Slam::anchor`), the fix and the factors that put it
+//! there withdrawn. One not found within `relocalise_keyframes` is given up for the dive: true
+//! ways back came 7 to 16 keyframes after being lost on the fly-throughs, and the longer the
+//! search, the likelier a wrong map fits somewhere (a map turned by 5 deg did, 66 keyframes on).
 //!
 //! Pure and deterministic, as the rest of the SLAM: no clock, the same keyframes give the same
 //! decisions.
@@ -67,6 +69,9 @@ pub enum Decision {
     Confirmed,
     /// The way back disagreed: the graph moved onto it.
     Relocalised,
+    /// No way back within `relocalise_keyframes`: the map and the sonar disagree, and the map
+    /// is not searched again this dive (the estimate goes on, its sigma growing).
+    GaveUp,
 }
 
 /// One decision, for the report and the page.
@@ -79,9 +84,11 @@ pub struct LocalisationEvent {
     pub north_m: f64,
     pub east_m: f64,
     pub heading_deg: f64,
-    /// The best hypothesis's score and its ratio to the second's (0 when lost).
+    /// The best hypothesis's score, its ratio to the second's, and the share of the waterline
+    /// its predicted view holds that the sonar heard (0 when lost).
     pub score: f64,
     pub ratio: f64,
+    pub heard: f64,
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -111,6 +118,10 @@ pub struct Localisation {
     unknown_position: bool,
     leader: Option<Leader>,
     last_search: Option<usize>,
+    /// The keyframe the estimate was found lost at, while the way back is searched for.
+    lost_at: Option<usize>,
+    /// No way back was found in time: the map is not searched again this dive.
+    given_up: bool,
     /// Registrations since the last accepted factor that saw structure and gave none.
     failures: usize,
     accepted_seen: usize,
@@ -138,6 +149,8 @@ impl Localisation {
             unknown_position,
             leader: None,
             last_search: None,
+            lost_at: None,
+            given_up: false,
             failures: 0,
             accepted_seen: 0,
             hypotheses: Vec::new(),
@@ -196,13 +209,21 @@ impl Localisation {
                 return None;
             }
             self.state = LocalisationState::Lost;
+            self.lost_at = Some(k);
             self.leader = None;
             self.last_search = None;
             let pose = slam.values().at(k);
-            self.event(slam, k, Decision::Lost, pose, 0.0, 0.0);
+            self.event(slam, k, Decision::Lost, pose, [0.0; 3]);
             return Some(Decision::Lost);
         }
-        if !due {
+        if self.state == LocalisationState::Lost && self.lost_at.is_some_and(|at| k > at + c.relocalise_keyframes) {
+            self.lost_at = None;
+            self.given_up = true;
+            let pose = slam.values().at(k);
+            self.event(slam, k, Decision::GaveUp, pose, [0.0; 3]);
+            return Some(Decision::GaveUp);
+        }
+        if !due || self.given_up {
             return None;
         }
         let (submap, views) = self.submap(slam, k)?;
@@ -212,13 +233,15 @@ impl Localisation {
         self.report.searches += 1;
         // What the map predicts in view must have been heard: a hypothesis that puts the vehicle
         // beside structure the sonar never saw is none.
-        self.hypotheses = found
+        let heard: Vec<(Hypothesis, f64)> = found
             .into_iter()
-            .filter(|h| {
-                self.matcher.predicted_seen(&h.pose, &views, &submap, c.seen_within_m).is_some_and(|s| s >= c.min_seen)
+            .filter_map(|h| {
+                let seen = self.matcher.predicted_seen(&h.pose, &views, &submap, c.seen_within_m)?;
+                (seen >= c.min_seen).then_some((h, seen))
             })
             .collect();
-        let Some(&best) = self.hypotheses.first() else {
+        self.hypotheses = heard.iter().map(|(h, _)| *h).collect();
+        let Some(&(best, best_heard)) = heard.first() else {
             self.leader = None;
             return None;
         };
@@ -264,12 +287,16 @@ impl Localisation {
             }
         };
         self.state = LocalisationState::Localised;
+        self.lost_at = None;
         self.unknown_position = false;
-        self.event(slam, k, decision, best.pose, best.score, ratio);
+        self.event(slam, k, decision, best.pose, [best.score, ratio, best_heard]);
         Some(decision)
     }
 
-    fn event(&mut self, slam: &Slam, k: usize, decision: Decision, pose: Pose2, score: f64, ratio: f64) {
+    /// `judged`: the best hypothesis's score, its ratio to the second's, and its predicted view's
+    /// share heard.
+    fn event(&mut self, slam: &Slam, k: usize, decision: Decision, pose: Pose2, judged: [f64; 3]) {
+        let [score, ratio, heard] = judged;
         self.report.events.push(LocalisationEvent {
             time: slam.keyframes()[k].time,
             keyframe: k,
@@ -279,6 +306,7 @@ impl Localisation {
             heading_deg: pose.yaw.to_degrees(),
             score,
             ratio,
+            heard,
         });
     }
 
@@ -325,11 +353,8 @@ impl Localisation {
         let estimate = slam.values().at(k);
         let compass = slam.compass_at(slam.keyframes()[k].time);
         let centre = Pose2::new(estimate.x, estimate.y, compass.unwrap_or(estimate.yaw));
-        // The way back contradicts the graph: the compass is trusted as the graph trusts it.
         let trust = match self.state {
-            LocalisationState::Lost => {
-                3.0 * slam.config().noise.heading_bias_sigma_deg.max(slam.config().noise.heading_sigma_deg)
-            }
+            LocalisationState::Lost => c.relocalise_heading_deg,
             _ => c.compass_trust_deg,
         };
         let half_angle_rad = compass.map(|_| trust.to_radians());
