@@ -175,6 +175,18 @@ fn both_dvl_forms_give_the_same_track_from_the_configured_start() {
 }
 
 #[test]
+fn with_a_map_but_no_position_nothing_goes_to_ekf3_before_the_sonar_localises() {
+    let mut config = with_map();
+    if let Some(m) = &mut config.map {
+        (m.initial_north_m, m.initial_east_m) = (None, None);
+    }
+    // The same dive as above, heard in full: a position in no map's frame is never sent.
+    let ap = fly(config, false, |_, _| {});
+    assert!(estimates(&ap).is_empty(), "{} estimates", estimates(&ap).len());
+    assert!(ap.received.iter().any(|m| matches!(m, mav::MavMessage::HEARTBEAT(_))));
+}
+
+#[test]
 fn odometry_goes_out_in_the_frames_ekf3_accepts() {
     let mut config = with_map();
     config.output.message = OutputMessage::Odometry;

@@ -90,6 +90,7 @@ fn every_stream_carries_what_a_companion_expects() {
                 assert_eq!((s.part_number, s.master_state()), (1032, 3));
             }
             Stream::GroundTruth => assert!(GroundTruth::decode(&a.bytes).is_some()),
+            Stream::PilotRequest => panic!("the simulator makes no pilot requests"),
         }
     }
     let secs = (arrivals.last().unwrap().t_ns - arrivals[0].t_ns) as f64 * 1e-9;

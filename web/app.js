@@ -13,6 +13,7 @@ const layers = {
   track: L.polyline([], { color: "#3da5ff", weight: 2, className: "track" }).addTo(map),
   fan: L.polygon([], { color: "#ffe066", weight: 1, fillOpacity: 0.12 }).addTo(map),
   oi: L.layerGroup().addTo(map),
+  hypotheses: L.layerGroup().addTo(map),
   vehicle: L.layerGroup().addTo(map),
 };
 let framed = false;
@@ -53,6 +54,20 @@ function draw(view) {
       fillOpacity: 0.3,
     }).bindTooltip(`keyframe ${f.key}: ${f.accepted ? "in the graph" : "left out"}`).addTo(layers.oi);
   }
+  layers.hypotheses.clearLayers();
+  const loc = view.localisation;
+  if (loc) {
+    loc.hypotheses.forEach((h, i) => {
+      L.circleMarker(h.at, { renderer, radius: 9 - Math.min(i, 4), color: "#ffd43b", weight: 2, fill: false })
+        .bindTooltip(`hypothesis ${i + 1}: score ${h.score.toFixed(2)}, heading ${h.heading_deg.toFixed(0)} deg`)
+        .addTo(layers.hypotheses);
+    });
+    for (const a of loc.accepted) {
+      L.circleMarker(a.at, { renderer, radius: 7, color: "#33d17a", weight: 3, fillOpacity: 0.5 })
+        .bindTooltip(`accepted: score ${a.score.toFixed(2)}, heading ${a.heading_deg.toFixed(0)} deg`)
+        .addTo(layers.hypotheses);
+    }
+  }
   layers.vehicle.clearLayers();
   if (view.vehicle) {
     const [n, e, heading] = view.vehicle;
@@ -85,6 +100,17 @@ function status(view) {
   const temperature = ["ok", "hot: reduced rate", "over max: stopped"][sonar.temperature_state] || "?";
   const rows = [
     row("autopilot", s.autopilot ? "heard" : "not heard", s.autopilot ? "ok" : "bad"),
+    ...(view.localisation
+      ? [
+          row(
+            "localisation",
+            view.localisation.state === "localising"
+              ? `localising, ${view.localisation.hypotheses.length} hypotheses`
+              : view.localisation.state,
+            { localised: "ok", localising: "warn", lost: "bad" }[view.localisation.state],
+          ),
+        ]
+      : []),
     row("estimates", `${s.estimates_sent} sent, ${s.estimate_rate_hz.toFixed(1)} Hz`, s.estimate_rate_hz > 4 ? "ok" : "warn"),
     row("resets", String(s.resets)),
     row(
@@ -112,6 +138,31 @@ function status(view) {
   });
   document.getElementById("notices").replaceChildren(...notices);
 }
+
+// The coarse start: a click on the map fills the point; the companion checks the token.
+map.on("click", (e) => {
+  document.getElementById("start-north").value = e.latlng.lat.toFixed(1);
+  document.getElementById("start-east").value = e.latlng.lng.toFixed(1);
+});
+document.getElementById("start").addEventListener("submit", async (e) => {
+  e.preventDefault();
+  const value = (id) => document.getElementById(id).value;
+  const body = { north_m: Number(value("start-north")), east_m: Number(value("start-east")), radius_m: Number(value("start-radius")) };
+  if (value("start-heading") !== "") body.heading_deg = Number(value("start-heading"));
+  const answer = document.getElementById("start-answer");
+  try {
+    const r = await fetch("localisation/start", {
+      method: "POST",
+      headers: { "Content-Type": "application/json", Authorization: `Bearer ${value("start-token")}` },
+      body: JSON.stringify(body),
+    });
+    answer.textContent = (await r.text()).trim();
+    answer.className = r.ok ? "ok" : "bad";
+  } catch (err) {
+    answer.textContent = `not sent: ${err}`;
+    answer.className = "bad";
+  }
+});
 
 const events = new EventSource("events");
 events.addEventListener("view", (e) => {

@@ -230,7 +230,9 @@ pub fn playback(
                     report.status_datagrams += 1;
                     status.as_ref().is_some_and(|(socket, to)| socket.send_to(&r.bytes, to).is_ok())
                 }
-                Stream::GroundTruth => true,
+                // Neither reaches the companion over the vehicle's links: the truth is the
+                // simulator's, a pilot's request came from the page.
+                Stream::GroundTruth | Stream::PilotRequest => true,
             };
             if !sent {
                 report.dropped_records += 1;

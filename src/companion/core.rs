@@ -6,7 +6,9 @@
 use super::config::{CompanionConfig, OutputMessage};
 use super::estimate::{Candidate, EstimateStats, EstimateStream};
 use super::session::{AutopilotSession, Notice};
-use super::view::{self, EkfView, LiveView, OiFactorView, SonarView, StatusView, Track};
+use super::view::{
+    self, EkfView, HypothesisView, LiveView, LocalisationView, OiFactorView, SonarView, StatusView, Track,
+};
 use crate::autopilot::MavlinkEncoder;
 use crate::autopilot::output::PositionEstimate;
 use crate::clock::StageClock;
@@ -365,8 +367,10 @@ impl Companion {
         let ts = self.feeder.time_at(t);
         let slam = &self.feeder.slam;
         // With a map, only a position in its frame goes out: none while the sonar is still
-        // localising without a fix (EKF3 then has no position, which the pilot sees).
-        if self.map.is_some() && !slam.is_anchored() {
+        // localising without a fix or after the pilot's coarse start (EKF3 then has no
+        // position, which the pilot sees).
+        let localising = self.feeder.localisation().is_some_and(|l| l.state() == LocalisationState::Localising);
+        if self.map.is_some() && (!slam.is_anchored() || localising) {
             return None;
         }
         let dr = slam.dead_reckoning().pose_at(ts)?;
@@ -448,6 +452,29 @@ impl Companion {
             map_points: view::map_points(keyframe_poses.zip(slam.keyframes().iter().map(|k| k.points.as_slice()))),
             fan,
             oi_factors: view::newest_oi(oi_factors),
+            localisation: self.feeder.localisation().map(|l| LocalisationView {
+                state: l.state().describe(),
+                hypotheses: l
+                    .hypotheses()
+                    .iter()
+                    .map(|h| HypothesisView {
+                        at: view::map_point(h.pose.translation()),
+                        heading_deg: h.pose.yaw.to_degrees() as f32,
+                        score: h.score as f32,
+                    })
+                    .collect(),
+                accepted: l
+                    .report()
+                    .events
+                    .iter()
+                    .filter(|e| matches!(e.decision, Decision::Localised | Decision::Relocalised))
+                    .map(|e| HypothesisView {
+                        at: view::map_point(Point2::new(e.north_m, e.east_m)),
+                        heading_deg: e.heading_deg as f32,
+                        score: e.score as f32,
+                    })
+                    .collect(),
+            }),
             status: StatusView {
                 estimates_sent: self.estimates.stats.sent,
                 estimate_rate_hz: if window > 0.0 { (self.recent_estimates.len() - 1) as f64 / window } else { 0.0 },

@@ -116,6 +116,11 @@ pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Resu
                 }
             })
         };
+        let control = config.http.control_token.clone().filter(|t| !t.is_empty()).map(|token| web::Control {
+            token,
+            to_core: to_core.clone(),
+            clock: clock.clone(),
+        });
         drop(to_core);
         let web = if config.http.enabled {
             match web::bind(&config.http.listen).await {
@@ -134,7 +139,7 @@ pub fn run(config: CompanionConfig, stop: Option<watch::Receiver<bool>>) -> Resu
                     let stopped = async move {
                         let _ = stop.wait_for(|s| *s).await;
                     };
-                    Some(tokio::spawn(web::serve(listener, view, tiles, root, stopped)))
+                    Some(tokio::spawn(web::serve(listener, view, tiles, root, control, stopped)))
                 }
                 Err(e) => {
                     tracing::warn!("{e}; going on without it");

@@ -33,9 +33,30 @@ pub struct LiveView {
     /// The latest keyframe's sonar field of view, a polygon.
     pub fan: Vec<MapPoint>,
     pub oi_factors: Vec<OiFactorView>,
+    /// Where the global matcher looks for the vehicle, with a map.
+    pub localisation: Option<LocalisationView>,
     pub status: StatusView,
     /// The newest notices, oldest first.
     pub notices: Vec<String>,
+}
+
+/// The localisation in the map: its state, the last search's hypotheses (best first) and the
+/// poses it accepted. While localising, the track and keyframes are in dead reckoning's frame,
+/// not the map's: only the hypotheses are where the map is.
+#[derive(Debug, Clone, Serialize)]
+pub struct LocalisationView {
+    /// "localising", "localised" or "lost".
+    pub state: &'static str,
+    pub hypotheses: Vec<HypothesisView>,
+    pub accepted: Vec<HypothesisView>,
+}
+
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct HypothesisView {
+    pub at: MapPoint,
+    pub heading_deg: f32,
+    /// The matcher's score (0 to 1) of the submap there.
+    pub score: f32,
 }
 
 /// One overhead-image registration: where it put its keyframe, and what the graph made of it.

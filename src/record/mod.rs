@@ -43,6 +43,8 @@ pub enum Stream {
     OculusTcp = 2,
     OculusStatus = 3,
     GroundTruth = 4,
+    /// A request the pilot made on the page (JSON), recorded so that a replay follows it too.
+    PilotRequest = 5,
 }
 
 impl Stream {
@@ -52,6 +54,7 @@ impl Stream {
             2 => Stream::OculusTcp,
             3 => Stream::OculusStatus,
             4 => Stream::GroundTruth,
+            5 => Stream::PilotRequest,
             _ => return None,
         })
     }

@@ -9,7 +9,7 @@
 use super::compass::{CompassHeading, CompassStats, Heading, HeadingStatus};
 use super::driver::{Slam, SlamConfig};
 use super::global::InitialFix;
-use super::localise::{Localisation, LocalisationReport, LocalisationState};
+use super::localise::{CoarseStart, Localisation, LocalisationReport, LocalisationState};
 use crate::autopilot::TelemetrySample;
 use crate::autopilot::intake::{AutopilotClock, MavlinkFramer, param_name, sample_of};
 use crate::clock::StageClock;
@@ -233,6 +233,8 @@ pub struct Feeder {
     overhead_outcomes: Vec<OverheadOutcome>,
     /// The global matcher's localisation in the map, with a map.
     localisation: Option<Localisation>,
+    /// The pilot's requests that could not be followed, and why.
+    unfollowed_requests: Vec<String>,
     /// The latest time handed out by [`Feeder::time_at`]: estimates never go back.
     latest_time: f64,
     /// Pings (time, image) waiting for the dead reckoning to cover them.
@@ -316,6 +318,7 @@ impl Feeder {
             overhead: None,
             overhead_outcomes: Vec::new(),
             localisation: None,
+            unfollowed_requests: Vec::new(),
             latest_time: f64::NEG_INFINITY,
             waiting_pings: Default::default(),
             settling: Default::default(),
@@ -414,8 +417,27 @@ impl Feeder {
                 }
             }
             Stream::OculusStatus => {}
+            Stream::PilotRequest => self.pilot_request(arrival, payload),
         }
         fed
+    }
+
+    /// A request from the page, as recorded: a coarse start restarts the localisation within it.
+    /// One that cannot be followed is counted and told at the end.
+    fn pilot_request(&mut self, arrival: f64, payload: &[u8]) {
+        let t = self.clock.at(arrival);
+        let followed = match (CoarseStart::decode(payload), &mut self.localisation, self.slam.estimate_at(t)) {
+            (Ok(start), Some(l), Some(estimate)) => {
+                l.coarse_start(&self.slam, estimate, start);
+                Ok(())
+            }
+            (Err(why), _, _) => Err(why),
+            (_, None, _) => Err("no map to localise in".to_string()),
+            (_, _, None) => Err("no estimate yet to carry it from".to_string()),
+        };
+        if let Err(why) = followed {
+            self.unfollowed_requests.push(why);
+        }
     }
 
     /// One MAVLink message that arrived at `arrival`: attitude, IMU and DVL to the compass and
@@ -644,6 +666,9 @@ impl Feeder {
                 "dead reckoning dropped {} non-finite and {} out-of-order samples",
                 dr.rejected_non_finite, dr.rejected_out_of_order
             ));
+        }
+        for why in &self.unfollowed_requests {
+            warnings.push(format!("a request from the page was not followed: {why}"));
         }
         let c = self.compass.stats;
         if c.known_after_s.is_none() {

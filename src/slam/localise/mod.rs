@@ -72,6 +72,39 @@ pub enum Decision {
     /// No way back within `relocalise_keyframes`: the map and the sonar disagree, and the map
     /// is not searched again this dive (the estimate goes on, its sigma growing).
     GaveUp,
+    /// The pilot gave a coarse start: localising again within it.
+    CoarseStart,
+}
+
+/// A coarse start the pilot gives on the page: the vehicle is within `radius_m` of this point of
+/// the map now, heading this way when given (else the compass's).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CoarseStart {
+    pub north_m: f64,
+    pub east_m: f64,
+    pub radius_m: f64,
+    #[serde(default)]
+    pub heading_deg: Option<f64>,
+}
+
+/// Longest request accepted, bytes.
+const MAX_REQUEST_BYTES: usize = 1024;
+
+impl CoarseStart {
+    /// From the page's JSON; a clear reason when it is not one.
+    pub fn decode(bytes: &[u8]) -> Result<Self, String> {
+        if bytes.len() > MAX_REQUEST_BYTES {
+            return Err(format!("a coarse start of {} bytes (at most {MAX_REQUEST_BYTES})", bytes.len()));
+        }
+        let c: CoarseStart = serde_json::from_slice(bytes).map_err(|e| format!("not a coarse start: {e}"))?;
+        let finite =
+            [c.north_m, c.east_m, c.radius_m].iter().all(|v| v.is_finite()) && c.heading_deg.is_none_or(f64::is_finite);
+        if !finite || !(c.radius_m > 0.0 && c.radius_m <= 2000.0) {
+            return Err("a coarse start needs finite north_m and east_m and a radius_m of 0 to 2000 m".into());
+        }
+        Ok(c)
+    }
 }
 
 /// One decision, for the report and the page.
@@ -122,6 +155,9 @@ pub struct Localisation {
     lost_at: Option<usize>,
     /// No way back was found in time: the map is not searched again this dive.
     given_up: bool,
+    /// The pilot's coarse start: where it put the vehicle in the map, the graph's estimate of
+    /// the vehicle then, and its radius.
+    coarse: Option<(Pose2, Pose2, f64)>,
     /// Registrations since the last accepted factor that saw structure and gave none.
     failures: usize,
     accepted_seen: usize,
@@ -151,6 +187,7 @@ impl Localisation {
             last_search: None,
             lost_at: None,
             given_up: false,
+            coarse: None,
             failures: 0,
             accepted_seen: 0,
             hypotheses: Vec::new(),
@@ -175,6 +212,20 @@ impl Localisation {
     /// in no map frame.
     pub fn registers(&self) -> bool {
         self.state != LocalisationState::Localising
+    }
+
+    /// The pilot's coarse start, given when the graph put the vehicle at `estimate`: localising
+    /// again, searching within its radius (whatever the graph held: the pilot says it is wrong),
+    /// the compass's heading unless the pilot gave one.
+    pub fn coarse_start(&mut self, slam: &Slam, estimate: Pose2, start: CoarseStart) {
+        let heading = start.heading_deg.map_or(estimate.yaw, f64::to_radians);
+        self.coarse = Some((Pose2::new(start.north_m, start.east_m, heading), estimate, start.radius_m));
+        self.state = LocalisationState::Localising;
+        self.unknown_position = false;
+        (self.leader, self.last_search, self.lost_at, self.given_up) = (None, None, None, false);
+        if let Some(k) = slam.keyframes().len().checked_sub(1) {
+            self.event(slam, k, Decision::CoarseStart, Pose2::new(start.north_m, start.east_m, heading), [0.0; 3]);
+        }
     }
 
     /// A registration of a keyframe came back: `failed` when the sonar saw structure the map has
@@ -282,12 +333,14 @@ impl Localisation {
                 Decision::Relocalised
             }
             _ => {
-                slam.anchor(m, false);
+                // After a coarse start the graph's anchoring is what the pilot disowned.
+                slam.anchor(m, self.coarse.is_some() && slam.is_anchored());
                 Decision::Localised
             }
         };
         self.state = LocalisationState::Localised;
         self.lost_at = None;
+        self.coarse = None;
         self.unknown_position = false;
         self.event(slam, k, decision, best.pose, [best.score, ratio, best_heard]);
         Some(decision)
@@ -360,6 +413,13 @@ impl Localisation {
         let half_angle_rad = compass.map(|_| trust.to_radians());
         if self.unknown_position {
             return SearchWindow { centre, half_extent_m: None, half_angle_rad };
+        }
+        if let (LocalisationState::Localising, Some((map, graph, radius))) = (self.state, self.coarse) {
+            // Carried from the request by the graph's own motion since.
+            let now = map.compose(&graph.between(&estimate));
+            let centre = Pose2::new(now.x, now.y, compass.unwrap_or(now.yaw));
+            let half = radius + c.agree_m;
+            return SearchWindow { centre, half_extent_m: Some([half, half]), half_angle_rad };
         }
         let half = |sigma: f64| match self.state {
             LocalisationState::Lost => (3.0 * sigma + c.relocalise_margin_m).min(c.relocalise_within_m),

@@ -126,7 +126,8 @@ impl WebView {
         let stopped = async {
             let _ = tokio::signal::ctrl_c().await;
         };
-        runtime.spawn(web::serve(listener, view, tiles, root, stopped));
+        // A replay follows the recorded requests, never new ones.
+        runtime.spawn(web::serve(listener, view, tiles, root, None, stopped));
         Ok(Self { runtime, views, speed, start: None, last_view: None })
     }
 
