@@ -100,7 +100,7 @@ impl CoarseStart {
         let c: CoarseStart = serde_json::from_slice(bytes).map_err(|e| format!("not a coarse start: {e}"))?;
         let finite =
             [c.north_m, c.east_m, c.radius_m].iter().all(|v| v.is_finite()) && c.heading_deg.is_none_or(f64::is_finite);
-        if !finite || !(c.radius_m > 0.0 && c.radius_m <= 2000.0) {
+        if !(finite && c.radius_m > 0.0 && c.radius_m <= 2000.0) {
             return Err("a coarse start needs finite north_m and east_m and a radius_m of 0 to 2000 m".into());
         }
         Ok(c)
@@ -240,9 +240,27 @@ impl Localisation {
     /// After keyframe `k` (the newest) entered the graph: watch for being lost, search when due,
     /// and anchor or relocalise on an accepted answer.
     pub fn after_keyframe(&mut self, slam: &mut Slam, k: usize) -> Option<Decision> {
-        let c = self.config;
+        self.observe(slam, k);
+        let due = self.last_search.is_none_or(|last| k >= last + self.config.search_every_keyframes.max(1));
+        if let Some(d) = self.watch(slam, k, due) {
+            return Some(d);
+        }
+        if !due || self.given_up || self.state == LocalisationState::Localised {
+            return None;
+        }
+        let (best, ratio, heard) = self.search(slam, k)?;
+        if !self.confirmed(slam, k, &best, ratio) {
+            return None;
+        }
+        let decision = self.accept(slam, k, &best);
+        self.event(slam, k, decision, best.pose, [best.score, ratio, heard]);
+        Some(decision)
+    }
+
+    /// The first structure seen, and registrations accepted since the last keyframe.
+    fn observe(&mut self, slam: &Slam, k: usize) {
         let kf = &slam.keyframes()[k];
-        if self.report.first_structure_time.is_none() && kf.points.len() >= c.structure_points {
+        if self.report.first_structure_time.is_none() && kf.points.len() >= self.config.structure_points {
             self.report.first_structure_time = Some(kf.time);
         }
         let accepted = slam.global().accepted.len();
@@ -250,33 +268,40 @@ impl Localisation {
             self.failures = 0;
             self.accepted_seen = accepted;
         }
-        let due = self.last_search.is_none_or(|last| k >= last + c.search_every_keyframes.max(1));
-        if self.state == LocalisationState::Localised {
-            let uncertain = due && {
-                self.last_search = Some(k);
-                slam.latest_covariance().is_some_and(|cov| position_sigma(&cov) > c.lost_sigma_m)
-            };
-            if self.failures < c.lost_after_failures && !uncertain {
-                return None;
+    }
+
+    /// Localised: lost when registrations keep failing or (when a search is due) the sigma has
+    /// grown too large. Lost: the way back given up after `relocalise_keyframes`.
+    fn watch(&mut self, slam: &mut Slam, k: usize, due: bool) -> Option<Decision> {
+        let c = self.config;
+        let pose = slam.values().at(k);
+        match self.state {
+            LocalisationState::Localised => {
+                let uncertain = due && {
+                    self.last_search = Some(k);
+                    slam.latest_covariance().is_some_and(|cov| position_sigma(&cov) > c.lost_sigma_m)
+                };
+                if self.failures < c.lost_after_failures && !uncertain {
+                    return None;
+                }
+                self.state = LocalisationState::Lost;
+                (self.lost_at, self.leader, self.last_search) = (Some(k), None, None);
+                self.event(slam, k, Decision::Lost, pose, [0.0; 3]);
+                Some(Decision::Lost)
             }
-            self.state = LocalisationState::Lost;
-            self.lost_at = Some(k);
-            self.leader = None;
-            self.last_search = None;
-            let pose = slam.values().at(k);
-            self.event(slam, k, Decision::Lost, pose, [0.0; 3]);
-            return Some(Decision::Lost);
+            LocalisationState::Lost if self.lost_at.is_some_and(|at| k > at + c.relocalise_keyframes) => {
+                (self.lost_at, self.given_up) = (None, true);
+                self.event(slam, k, Decision::GaveUp, pose, [0.0; 3]);
+                Some(Decision::GaveUp)
+            }
+            _ => None,
         }
-        if self.state == LocalisationState::Lost && self.lost_at.is_some_and(|at| k > at + c.relocalise_keyframes) {
-            self.lost_at = None;
-            self.given_up = true;
-            let pose = slam.values().at(k);
-            self.event(slam, k, Decision::GaveUp, pose, [0.0; 3]);
-            return Some(Decision::GaveUp);
-        }
-        if !due || self.given_up {
-            return None;
-        }
+    }
+
+    /// The matcher over the submap in the window; the best hypothesis whose predicted view was
+    /// heard, its ratio to the second's and its share heard, when it is clear (score and ratio).
+    fn search(&mut self, slam: &mut Slam, k: usize) -> Option<(Hypothesis, f64, f64)> {
+        let c = self.config;
         let (submap, views) = self.submap(slam, k)?;
         self.last_search = Some(k);
         let window = self.window(slam, k);
@@ -292,42 +317,43 @@ impl Localisation {
             })
             .collect();
         self.hypotheses = heard.iter().map(|(h, _)| *h).collect();
-        let Some(&(best, best_heard)) = heard.first() else {
+        let clear = heard.first().and_then(|&(best, best_heard)| {
+            let second = self.hypotheses.get(1).map_or(self.matcher.config().min_score, |h| h.score);
+            let ratio = best.score / second.max(1e-9);
+            let (min_score, min_ratio) = match self.state {
+                LocalisationState::Lost => (c.relocalise_accept_score, c.relocalise_min_ratio),
+                _ => (c.accept_score, c.min_ratio),
+            };
+            (best.score >= min_score && ratio >= min_ratio).then_some((best, ratio, best_heard))
+        });
+        if clear.is_none() {
             self.leader = None;
-            return None;
-        };
-        let second = self.hypotheses.get(1).map_or(self.matcher.config().min_score, |h| h.score);
-        let ratio = best.score / second.max(1e-9);
-        let estimate = slam.values().at(k);
-        let (min_score, min_ratio) = match self.state {
-            LocalisationState::Lost => (c.relocalise_accept_score, c.relocalise_min_ratio),
-            _ => (c.accept_score, c.min_ratio),
-        };
-        if best.score < min_score || ratio < min_ratio {
-            self.leader = None;
-            return None;
         }
+        clear
+    }
+
+    /// Whether `best` (clear, with `ratio`) has now held over enough agreeing searches.
+    fn confirmed(&mut self, slam: &Slam, k: usize, best: &Hypothesis, ratio: f64) -> bool {
+        let c = self.config;
         self.report.clear_searches += 1;
+        let estimate = slam.values().at(k);
         let offset = best.pose.compose(&estimate.inverse());
         let (streak, evidence) = match self.leader {
             Some(l) if self.agree(&l.offset.compose(&estimate), &best.pose) => (l.streak + 1, l.evidence * ratio),
             _ => (1, ratio),
         };
         self.leader = Some(Leader { offset, streak, evidence });
-        if streak < c.confirmations.max(1) || evidence < c.evidence_ratio {
-            return None;
-        }
-        self.leader = None;
-        self.failures = 0;
-        let floor = Tangent::new(
-            c.anchor_sigmas[0].powi(2),
-            c.anchor_sigmas[1].powi(2),
-            c.anchor_sigmas[2].to_radians().powi(2),
-        );
+        streak >= c.confirmations.max(1) && evidence >= c.evidence_ratio
+    }
+
+    /// The accepted `best` at keyframe `k`: confirms the estimate, relocalises or anchors it.
+    fn accept(&mut self, slam: &mut Slam, k: usize, best: &Hypothesis) -> Decision {
+        let s = self.config.anchor_sigmas;
+        let floor = Tangent::new(s[0].powi(2), s[1].powi(2), s[2].to_radians().powi(2));
         let m =
             GlobalMeasurement { key: k, pose: best.pose, covariance: best.covariance + Mat3::from_diagonal(&floor) };
         let decision = match self.state {
-            LocalisationState::Lost if self.agree(&estimate, &best.pose) => Decision::Confirmed,
+            LocalisationState::Lost if self.agree(&slam.values().at(k), &best.pose) => Decision::Confirmed,
             LocalisationState::Lost => {
                 slam.anchor(m, true);
                 Decision::Relocalised
@@ -339,11 +365,9 @@ impl Localisation {
             }
         };
         self.state = LocalisationState::Localised;
-        self.lost_at = None;
-        self.coarse = None;
+        (self.leader, self.lost_at, self.coarse, self.failures) = (None, None, None, 0);
         self.unknown_position = false;
-        self.event(slam, k, decision, best.pose, [best.score, ratio, best_heard]);
-        Some(decision)
+        decision
     }
 
     /// `judged`: the best hypothesis's score, its ratio to the second's, and its predicted view's
