@@ -163,8 +163,10 @@ fn the_blueos_way_udp_from_the_router_to_the_companion() {
 
 /// The estimate is absolute in the map: when an overhead-image factor moves it by more than
 /// `reset_distance_m`, EKF3 must be told (`reset_counter` + 1) or it takes the step for motion.
-/// The initial fix is put 2.5 m north of the truth (its prior widened to admit that), so the
-/// first accepted factors pull the estimate back by more than the 1 m reset distance.
+/// The initial fix is put 2.5 m north of the truth (its prior widened to admit that, to 2 m: a
+/// fix still trusted as it is, `[slam.localisation] trust_fix_m`; a looser one is localised in
+/// the map before any estimate goes out, so nothing jumps), so the first accepted factors pull
+/// the estimate back by more than the 1 m reset distance.
 #[test]
 fn an_overhead_factor_that_moves_the_estimate_goes_out_with_a_reset() {
     let Some(hil) = hil_binary() else { return };
@@ -176,7 +178,7 @@ fn an_overhead_factor_that_moves_the_estimate_goes_out_with_a_reset() {
             .lines()
             .map(|l| match l.split_once(" = ") {
                 Some(("initial_north_m", v)) => format!("initial_north_m = {}", v.parse::<f64>().unwrap() + 2.5),
-                Some(("initial_sigma_m", _)) => "initial_sigma_m = 3.0".to_string(),
+                Some(("initial_sigma_m", _)) => "initial_sigma_m = 2.0".to_string(),
                 _ => l.to_string(),
             })
             .collect::<Vec<_>>()

@@ -13,13 +13,14 @@ use oislam::eval::metrics::evaluate_absolute;
 use oislam::geometry::{Point2, wrap_angle};
 use oislam::overhead::registration::{AlignmentConfig, DirectRegistration};
 use oislam::overhead::{MapConfig, OverheadMap, OverheadSource};
+use oislam::record::{GroundTruth, RecordReader, Stream};
 use oislam::sim::export::write_simulation;
 use oislam::sim::overhead::{CameraModel, render_overhead};
 use oislam::sim::{MissionConfig, builtin_world, resolve_trajectory};
 use oislam::slam::driver::SlamConfig;
 use oislam::slam::global::InitialFix;
 use oislam::slam::localise::{Decision, LocalisationState};
-use oislam::slam::offline::{MapAiding, OfflineRun, run_recording};
+use oislam::slam::offline::{Feeder, MapAiding, OfflineRun, run_recording};
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 
@@ -131,4 +132,43 @@ fn a_map_30_m_off_or_of_another_harbour_is_never_accepted_and_leaves_the_baselin
         eprintln!("{name}: map-frame MAE {:.3} m, the baseline's {:.3} m", a.position_mae_m, baseline.position_mae_m);
         assert!(a.position_mae_m <= baseline.position_mae_m * 1.05, "{name}");
     }
+}
+
+#[test]
+fn a_coarse_start_from_the_page_is_followed_from_the_recording_and_localises_within_it() {
+    let m = mission();
+    let registration = Arc::new(DirectRegistration::new(AlignmentConfig::default(), true));
+    let fix = InitialFix { position: None, heading_rad: None, ..m.map.initial_fix() };
+    let mut feeder = Feeder::new(SlamConfig::default(), Box::new(NoClock));
+    feeder.aid(MapAiding {
+        fix,
+        overhead: Some(OverheadSource { map: m.mask.clone(), registration }),
+        clock: Box::new(NoClock),
+    });
+    // 100 s into the mission the pilot taps the map 5 m from the vehicle, with a 15 m radius:
+    // the request as the page's endpoint records it, among the recording's records.
+    let (mut first, mut asked) = (None, false);
+    for r in RecordReader::open(&m.dir.join("mission.oisrec")).unwrap() {
+        let r = r.unwrap();
+        feeder.feed(r.stream, r.t_ns, &r.payload);
+        let t0 = *first.get_or_insert(r.t_ns);
+        if !asked
+            && r.stream == Stream::GroundTruth
+            && r.t_ns >= t0 + 100_000_000_000
+            && let Some(g) = GroundTruth::decode(&r.payload)
+        {
+            let body = format!(r#"{{"north_m": {}, "east_m": {}, "radius_m": 15.0}}"#, g.north + 3.0, g.east - 4.0);
+            feeder.feed(Stream::PilotRequest, r.t_ns, body.as_bytes());
+            asked = true;
+        }
+    }
+    let run = feeder.finish(Vec::new());
+    assert!(run.warnings.iter().all(|w| !w.contains("request")), "{:?}", run.warnings);
+    let (_, report) = run.localisation.as_ref().unwrap();
+    let asked_at = report.events.iter().find(|e| e.decision == Decision::CoarseStart).expect("followed").time;
+    let accepted = accepted_right(&run);
+    let (_, t) = *accepted.iter().find(|(d, _)| *d == Decision::Localised).expect("localised");
+    eprintln!("coarse start at {asked_at:.1} s, localised at {t:.1} s; MAE after {:.3} m", mae_after(&run, t));
+    assert!(t > asked_at);
+    assert!(mae_after(&run, t) <= 0.6);
 }
