@@ -282,8 +282,7 @@ impl Companion {
             None => Notice::info(format!("oislam: no estimates yet: {}", status.describe())),
             Some(after) if !self.heading_announced => {
                 self.heading_announced = true;
-                let localising =
-                    self.feeder.localisation().is_some_and(|l| l.state() == LocalisationState::Localising);
+                let localising = self.feeder.localisation().is_some_and(|l| l.state() == LocalisationState::Localising);
                 let then = if localising { "localising next" } else { "estimates start" };
                 Notice::info(format!("oislam: heading known after {after:.1} s; {then}"))
             }
