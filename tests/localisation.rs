@@ -14,9 +14,8 @@ use oislam::geometry::{Point2, wrap_angle};
 use oislam::overhead::registration::{AlignmentConfig, DirectRegistration};
 use oislam::overhead::{MapConfig, OverheadMap, OverheadSource};
 use oislam::record::{GroundTruth, RecordReader, Stream};
-use oislam::sim::export::write_simulation;
+use oislam::sim::builtin_world;
 use oislam::sim::overhead::{CameraModel, render_overhead};
-use oislam::sim::{MissionConfig, builtin_world, resolve_trajectory};
 use oislam::slam::driver::SlamConfig;
 use oislam::slam::global::InitialFix;
 use oislam::slam::localise::{Decision, LocalisationState};
@@ -34,12 +33,7 @@ fn mission() -> &'static Mission {
     static M: OnceLock<Mission> = OnceLock::new();
     M.get_or_init(|| {
         let dir = common::scratch_dir("localise");
-        let world = builtin_world("val-marina").unwrap();
-        let trajectory = resolve_trajectory("fly-through-lr", &world, 1).unwrap();
-        let config = MissionConfig { seed: 1, ..MissionConfig::default() };
-        write_simulation(&world, &trajectory, &config, &CameraModel { seed: 1, ..Default::default() }, &dir, |_| {})
-            .unwrap();
-        let map = MapConfig::load(&dir.join("map.toml")).unwrap();
+        let map = common::simulate_fly_through_lr_seed_1(&dir);
         let mask = Arc::new(map.load_mask().unwrap().unwrap());
         Mission { dir, map, mask }
     })

@@ -10,9 +10,8 @@ use oislam::eval::metrics::{AbsoluteMetrics, evaluate_absolute};
 use oislam::geometry::Point2;
 use oislam::overhead::registration::{AlignmentConfig, DirectRegistration, OverheadRegistration};
 use oislam::overhead::{MapConfig, OverheadConfig, OverheadMap, OverheadSource, RegistrationKind};
-use oislam::sim::export::write_simulation;
 use oislam::sim::overhead::{CameraModel, render_overhead};
-use oislam::sim::{MissionConfig, World, builtin_world, resolve_trajectory};
+use oislam::sim::{World, builtin_world};
 use oislam::slam::driver::SlamConfig;
 use oislam::slam::offline::{MapAiding, OfflineRun, run_recording};
 use std::path::PathBuf;
@@ -34,12 +33,7 @@ fn mission() -> &'static Mission {
     static M: OnceLock<Mission> = OnceLock::new();
     M.get_or_init(|| {
         let dir = common::scratch_dir("oi");
-        let world = world();
-        let trajectory = resolve_trajectory("fly-through-lr", &world, 1).unwrap();
-        let config = MissionConfig { seed: 1, ..MissionConfig::default() };
-        write_simulation(&world, &trajectory, &config, &CameraModel { seed: 1, ..Default::default() }, &dir, |_| {})
-            .unwrap();
-        let map = MapConfig::load(&dir.join("map.toml")).unwrap();
+        let map = common::simulate_fly_through_lr_seed_1(&dir);
         let mask = Arc::new(map.load_mask().unwrap().unwrap());
         let mut m = Mission { dir, map, mask, baseline: AbsoluteMetrics::default() };
         m.baseline = absolute(&run(&m, None));

@@ -34,6 +34,19 @@ pub fn scratch_dir(name: &str) -> PathBuf {
     dir
 }
 
+/// fly-through-lr of val-marina, seed 1, simulated into `dir` (recording, overhead image, mask,
+/// `map.toml` with the perturbed fix): the mission the overhead-factor and localisation tests
+/// share.
+pub fn simulate_fly_through_lr_seed_1(dir: &Path) -> oislam::overhead::MapConfig {
+    use oislam::sim::overhead::CameraModel;
+    let world = oislam::sim::builtin_world("val-marina").unwrap();
+    let trajectory = oislam::sim::resolve_trajectory("fly-through-lr", &world, 1).unwrap();
+    let config = oislam::sim::MissionConfig { seed: 1, ..Default::default() };
+    let camera = CameraModel { seed: 1, ..Default::default() };
+    oislam::sim::export::write_simulation(&world, &trajectory, &config, &camera, dir, |_| {}).unwrap();
+    oislam::overhead::MapConfig::load(&dir.join("map.toml")).unwrap()
+}
+
 /// A short run up one of val-marina's channels: about 75 s of mission, enough keyframes to
 /// compare two ways of running the same recording.
 pub fn channel_trajectory() -> Trajectory {
