@@ -6,21 +6,21 @@
 //!
 //! A hypothesis is kept as the rigid motion from the graph's frame to the map's, so that it is
 //! followed through the odometry for free, and one is accepted only when it is clearly the best
-//! (its score `min_ratio` times the second's, and at least `accept_score`) in `confirmations`
-//! searches in a row that agree on where it puts the vehicle. A repetitive marina's equal
-//! hypotheses, another harbour's low scores, and a map that fits nowhere never pass; the state
-//! stays "localising" and nothing goes to the autopilot in the map's frame.
+//! (`[acceptance]`: a score, a ratio to the second's, held over several searches in a row that
+//! agree on where it puts the vehicle). A repetitive marina's equal hypotheses, another
+//! harbour's low scores, and a map that fits nowhere never pass; the state stays "localising"
+//! and nothing goes to the autopilot in the map's frame.
 //!
 //! Once localised, the overhead-image factors take over. When the sonar keeps seeing structure
-//! the registrations cannot place (`lost_after_failures` in a row with no factor accepted), or
-//! the estimate's position sigma outgrows `lost_sigma_m`, the state is "lost" and the matcher
-//! searches again within the estimate's 3 sigma and `relocalise_margin_m` (at most
-//! `relocalise_within_m`) and within `relocalise_heading_deg` of the compass, with the same rule made stricter (`relocalise_*`): the way
-//! back contradicts what the graph held. An answer that agrees with the estimate confirms it; one
-//! that does not relocalises the graph (`Slam::anchor`), the fix and the factors that put it
-//! there withdrawn. One not found within `relocalise_keyframes` is given up for the dive: true
-//! ways back came 7 to 16 keyframes after being lost on the fly-throughs, and the longer the
-//! search, the likelier a wrong map fits somewhere (a map turned by 5 deg did, 66 keyframes on).
+//! the registrations cannot place, or the estimate's position sigma grows too large
+//! (`[way_back] lost_*`), the state is "lost" and the matcher searches again within the
+//! estimate's 3 sigma and `margin_m` (at most `within_m`) and within `heading_deg` of the
+//! compass, with the same rule made stricter: the way back contradicts what the graph held. An
+//! answer that agrees with the estimate confirms it; one that does not relocalises the graph
+//! (`Slam::anchor`), the fix and the factors that put it there withdrawn. One not found within
+//! `[way_back] keyframes` is given up for the dive: true ways back came 7 to 16 keyframes after
+//! being lost on the fly-throughs, and the longer the search, the likelier a wrong map fits
+//! somewhere (a map turned by 5 deg did, 66 keyframes on).
 //!
 //! Pure and deterministic, as the rest of the SLAM: no clock, the same keyframes give the same
 //! decisions.
@@ -69,7 +69,7 @@ pub enum Decision {
     Confirmed,
     /// The way back disagreed: the graph moved onto it.
     Relocalised,
-    /// No way back within `relocalise_keyframes`: the map and the sonar disagree, and the map
+    /// No way back within `[way_back] keyframes`: the map and the sonar disagree, and the map
     /// is not searched again this dive (the estimate goes on, its sigma growing).
     GaveUp,
     /// The pilot gave a coarse start: localising again within it.
@@ -271,7 +271,7 @@ impl Localisation {
     }
 
     /// Localised: lost when registrations keep failing or (when a search is due) the sigma has
-    /// grown too large. Lost: the way back given up after `relocalise_keyframes`.
+    /// grown too large. Lost: the way back given up after `[way_back] keyframes`.
     fn watch(&mut self, slam: &mut Slam, k: usize, due: bool) -> Option<Decision> {
         let c = self.config;
         let pose = slam.values().at(k);
@@ -279,9 +279,9 @@ impl Localisation {
             LocalisationState::Localised => {
                 let uncertain = due && {
                     self.last_search = Some(k);
-                    slam.latest_covariance().is_some_and(|cov| position_sigma(&cov) > c.lost_sigma_m)
+                    slam.latest_covariance().is_some_and(|cov| position_sigma(&cov) > c.way_back.lost_sigma_m)
                 };
-                if self.failures < c.lost_after_failures && !uncertain {
+                if self.failures < c.way_back.lost_after_failures && !uncertain {
                     return None;
                 }
                 self.state = LocalisationState::Lost;
@@ -289,7 +289,7 @@ impl Localisation {
                 self.event(slam, k, Decision::Lost, pose, [0.0; 3]);
                 Some(Decision::Lost)
             }
-            LocalisationState::Lost if self.lost_at.is_some_and(|at| k > at + c.relocalise_keyframes) => {
+            LocalisationState::Lost if self.lost_at.is_some_and(|at| k > at + c.way_back.keyframes) => {
                 (self.lost_at, self.given_up) = (None, true);
                 self.event(slam, k, Decision::GaveUp, pose, [0.0; 3]);
                 Some(Decision::GaveUp)
@@ -312,8 +312,8 @@ impl Localisation {
         let heard: Vec<(Hypothesis, f64)> = found
             .into_iter()
             .filter_map(|h| {
-                let seen = self.matcher.predicted_seen(&h.pose, &views, &submap, c.seen_within_m)?;
-                (seen >= c.min_seen).then_some((h, seen))
+                let seen = self.matcher.predicted_seen(&h.pose, &views, &submap, c.acceptance.seen_within_m)?;
+                (seen >= c.acceptance.min_seen).then_some((h, seen))
             })
             .collect();
         self.hypotheses = heard.iter().map(|(h, _)| *h).collect();
@@ -321,8 +321,8 @@ impl Localisation {
             let second = self.hypotheses.get(1).map_or(self.matcher.config().min_score, |h| h.score);
             let ratio = best.score / second.max(1e-9);
             let (min_score, min_ratio) = match self.state {
-                LocalisationState::Lost => (c.relocalise_accept_score, c.relocalise_min_ratio),
-                _ => (c.accept_score, c.min_ratio),
+                LocalisationState::Lost => (c.way_back.score, c.way_back.min_ratio),
+                _ => (c.acceptance.score, c.acceptance.min_ratio),
             };
             (best.score >= min_score && ratio >= min_ratio).then_some((best, ratio, best_heard))
         });
@@ -343,7 +343,7 @@ impl Localisation {
             _ => (1, ratio),
         };
         self.leader = Some(Leader { offset, streak, evidence });
-        streak >= c.confirmations.max(1) && evidence >= c.evidence_ratio
+        streak >= c.acceptance.confirmations.max(1) && evidence >= c.acceptance.evidence_ratio
     }
 
     /// The accepted `best` at keyframe `k`: confirms the estimate, relocalises or anchors it.
@@ -388,8 +388,8 @@ impl Localisation {
     }
 
     fn agree(&self, a: &Pose2, b: &Pose2) -> bool {
-        a.translation().distance(b.translation()) <= self.config.agree_m
-            && wrap_angle(a.yaw - b.yaw).abs() <= self.config.agree_deg.to_radians()
+        a.translation().distance(b.translation()) <= self.config.acceptance.agree_m
+            && wrap_angle(a.yaw - b.yaw).abs() <= self.config.acceptance.agree_deg.to_radians()
     }
 
     /// The points of the keyframes over the last `submap_travel_m` of track, in keyframe `k`'s
@@ -422,7 +422,7 @@ impl Localisation {
     }
 
     /// The whole map while no position is known, the estimate's 3-sigma box widened by
-    /// `relocalise_margin_m` (at most `relocalise_within_m`) when lost and by `agree_m`
+    /// `[way_back] margin_m` (at most `within_m`) when lost and by `agree_m`
     /// otherwise; headings within the compass's
     /// trust of its heading at the keyframe, or all of them without one.
     fn window(&self, slam: &mut Slam, k: usize) -> SearchWindow {
@@ -431,7 +431,7 @@ impl Localisation {
         let compass = slam.compass_at(slam.keyframes()[k].time);
         let centre = Pose2::new(estimate.x, estimate.y, compass.unwrap_or(estimate.yaw));
         let trust = match self.state {
-            LocalisationState::Lost => c.relocalise_heading_deg,
+            LocalisationState::Lost => c.way_back.heading_deg,
             _ => c.compass_trust_deg,
         };
         let half_angle_rad = compass.map(|_| trust.to_radians());
@@ -442,12 +442,12 @@ impl Localisation {
             // Carried from the request by the graph's own motion since.
             let now = map.compose(&graph.between(&estimate));
             let centre = Pose2::new(now.x, now.y, compass.unwrap_or(now.yaw));
-            let half = radius + c.agree_m;
+            let half = radius + c.acceptance.agree_m;
             return SearchWindow { centre, half_extent_m: Some([half, half]), half_angle_rad };
         }
         let half = |sigma: f64| match self.state {
-            LocalisationState::Lost => (3.0 * sigma + c.relocalise_margin_m).min(c.relocalise_within_m),
-            _ => 3.0 * sigma + c.agree_m,
+            LocalisationState::Lost => (3.0 * sigma + c.way_back.margin_m).min(c.way_back.within_m),
+            _ => 3.0 * sigma + c.acceptance.agree_m,
         };
         let cov = slam.latest_covariance().unwrap_or_else(Mat3::zeros);
         let half_extent_m = [half(cov[(0, 0)].max(0.0).sqrt()), half(cov[(1, 1)].max(0.0).sqrt())];
