@@ -147,8 +147,6 @@ pub struct Localisation {
     config: LocalisationConfig,
     matcher: CorrelativeMatcher,
     state: LocalisationState,
-    /// No position was known: the first search covers the whole map.
-    unknown_position: bool,
     leader: Option<Leader>,
     last_search: Option<usize>,
     /// The keyframe the estimate was found lost at, while the way back is searched for.
@@ -171,7 +169,6 @@ impl Localisation {
     /// `trust_fix_*`, else searching (its window, or the whole map without a position).
     pub fn new(config: LocalisationConfig, matcher: CorrelativeMatcher, slam: &Slam) -> Self {
         let fix = slam.initial_fix();
-        let unknown_position = fix.is_none_or(|f| f.position.is_none());
         let trusted = fix.is_some_and(|f| {
             f.position.is_some()
                 && f.sigmas[0].max(f.sigmas[1]) <= config.trust_fix_m
@@ -182,7 +179,6 @@ impl Localisation {
             config,
             matcher,
             state,
-            unknown_position,
             leader: None,
             last_search: None,
             lost_at: None,
@@ -221,7 +217,6 @@ impl Localisation {
         let heading = start.heading_deg.map_or(estimate.yaw, f64::to_radians);
         self.coarse = Some((Pose2::new(start.north_m, start.east_m, heading), estimate, start.radius_m));
         self.state = LocalisationState::Localising;
-        self.unknown_position = false;
         (self.leader, self.last_search, self.lost_at, self.given_up) = (None, None, None, false);
         if let Some(k) = slam.keyframes().len().checked_sub(1) {
             self.event(slam, k, Decision::CoarseStart, Pose2::new(start.north_m, start.east_m, heading), [0.0; 3]);
@@ -366,7 +361,6 @@ impl Localisation {
         };
         self.state = LocalisationState::Localised;
         (self.leader, self.lost_at, self.coarse, self.failures) = (None, None, None, 0);
-        self.unknown_position = false;
         decision
     }
 
@@ -435,7 +429,8 @@ impl Localisation {
             _ => c.compass_trust_deg,
         };
         let half_angle_rad = compass.map(|_| trust.to_radians());
-        if self.unknown_position {
+        // No position known yet, nor a coarse start: the whole map.
+        if !slam.is_anchored() && self.coarse.is_none() {
             return SearchWindow { centre, half_extent_m: None, half_angle_rad };
         }
         if let (LocalisationState::Localising, Some((map, graph, radius))) = (self.state, self.coarse) {
