@@ -419,11 +419,6 @@ impl Slam {
         self.initial_fix.and_then(|f| f.position).unwrap_or_default()
     }
 
-    /// The global matcher's answers the graph is anchored on, oldest first.
-    pub fn anchors(&self) -> &[GlobalMeasurement] {
-        &self.anchors
-    }
-
     /// Anchors the graph in the map frame on `m` (keyframe `m.key`'s pose there, from the global
     /// matcher): every pose is moved by the same rigid motion to agree with it, `m` enters as a
     /// prior, and the graph is optimised. With `relocalise` the first keyframe's prior, earlier
