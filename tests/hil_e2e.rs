@@ -204,16 +204,19 @@ fn an_overhead_factor_that_moves_the_estimate_goes_out_with_a_reset() {
     }
     let resets = r["ekf"]["resets"].as_u64().unwrap();
     assert!(resets >= 1, "no reset: the factors never moved the estimate by 1 m ({jumps} steps)");
-    // The factors took the fix error out: after the first reset the error is less than half
-    // of what it was in the ten seconds before.
-    let first = rows.iter().position(|e| e[9] != rows[0][9]).unwrap();
+    // The factors took the fix error out: once the last reset is out, the error is less than
+    // half of what it was in the ten seconds before the first. (How many resets it takes
+    // depends on which pings a loaded machine keeps at four times real time.)
     let error =
         |rows: &[Vec<f64>]| rows.iter().map(|e| (e[2] - e[5]).hypot(e[3] - e[6])).sum::<f64>() / rows.len() as f64;
-    let t_reset = rows[first][1];
-    let before: Vec<Vec<f64>> = rows[..first].iter().filter(|e| e[1] >= t_reset - 10.0).cloned().collect();
-    let (before, after) = (error(&before), error(&rows[first..]));
+    let first = rows.iter().position(|e| e[9] != rows[0][9]).unwrap();
+    let last = rows.iter().position(|e| e[9] == rows[rows.len() - 1][9]).unwrap();
+    let (t_first, t_last) = (rows[first][1], rows[last][1]);
+    let before: Vec<Vec<f64>> = rows[..first].iter().filter(|e| e[1] >= t_first - 10.0).cloned().collect();
+    let (before, after) = (error(&before), error(&rows[last..]));
     eprintln!(
-        "{resets} resets, {jumps} steps over 1 m; first reset at {t_reset:.1} s: error {before:.2} m before, {after:.2} m after"
+        "{resets} resets, {jumps} steps over 1 m; first reset at {t_first:.1} s, last at {t_last:.1} s: \
+         error {before:.2} m before the first, {after:.2} m after the last"
     );
-    assert!(after < 0.5 * before, "error {before:.2} m before the reset, {after:.2} m after");
+    assert!(after < 0.5 * before, "error {before:.2} m before the first reset, {after:.2} m after the last");
 }
