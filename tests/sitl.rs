@@ -59,6 +59,17 @@ enum Estimates {
     Truth,
 }
 
+/// What the companion is told of the start.
+#[derive(Clone, Copy, PartialEq)]
+enum Start {
+    /// The fix `sitl-home` writes: the route's start, sigma 1 m / 1 deg.
+    Fix,
+    /// That fix moved `off_m` north and stated with sigma `off_m`, the heading left to the
+    /// compass: not trusted, so the companion localises in the map first, and the follower flies
+    /// by hand until EKF3 takes estimates.
+    Loose { off_m: f64 },
+}
+
 /// SITL (with `extra` parameter lines after the project's), `oislam run` (or the truth) and
 /// the follower for `seconds` (`drive`: flying the route); the follower's report.
 fn closed_loop(
@@ -68,6 +79,7 @@ fn closed_loop(
     drive: bool,
     seconds: u32,
     estimates: Estimates,
+    start: Start,
 ) -> serde_json::Value {
     let hil = PathBuf::from(env!("CARGO_BIN_EXE_oislam")).with_file_name("oislam-hil");
     assert!(hil.exists(), "{} not built (cargo test --workspace)", hil.display());
@@ -95,6 +107,19 @@ fn closed_loop(
         // With the declination set, this test with the network was 3.46 and 3.44 m off the
         // route (EKF3 6.3 and 5.8 m from the truth), against 1.64 m with these.
         + "\n[slam.overhead]\nregistration = \"direct\"\n";
+    let config = match start {
+        Start::Fix => config,
+        Start::Loose { off_m } => config
+            .lines()
+            .filter(|l| !l.starts_with("initial_heading_deg"))
+            .map(|l| match l.split_once(" = ") {
+                Some(("initial_north_m", v)) => format!("initial_north_m = {}", v.parse::<f64>().unwrap() + off_m),
+                Some(("initial_sigma_m", _)) => format!("initial_sigma_m = {off_m}"),
+                _ => l.to_string(),
+            })
+            .collect::<Vec<_>>()
+            .join("\n"),
+    };
     std::fs::write(dir.join("companion.toml"), config).unwrap();
     std::fs::write(dir.join("extra.params"), extra).unwrap();
     let defaults = format!(
@@ -139,6 +164,9 @@ fn closed_loop(
     if drive {
         follow.arg("--drive");
     }
+    if let Start::Loose { .. } = start {
+        follow.arg("--by-hand-until-nav");
+    }
     if estimates == Estimates::Truth {
         follow.arg("--feed-truth");
     }
@@ -159,8 +187,8 @@ fn ardusub_sitl_flies_the_route_on_oislam() {
     let Some(sitl) = sitl_binary() else { return };
     // Side by side: each SITL runs in real time and needs little of the machine.
     let (reference, r) = std::thread::scope(|s| {
-        let reference = s.spawn(|| closed_loop(&sitl, "reference", "", true, 100, Estimates::Truth));
-        let r = closed_loop(&sitl, "fly", "", true, 100, Estimates::Oislam);
+        let reference = s.spawn(|| closed_loop(&sitl, "reference", "", true, 100, Estimates::Truth, Start::Fix));
+        let r = closed_loop(&sitl, "fly", "", true, 100, Estimates::Oislam, Start::Fix);
         (reference.join().unwrap(), r)
     });
     let texts = texts(&r);
@@ -201,12 +229,56 @@ fn ardusub_sitl_flies_the_route_on_oislam() {
     assert!(lanes(&r) <= lanes(&reference) + 1, "EKF3 switched lanes more than on the truth: {r:#}");
 }
 
+/// Without a good fix: the start 10 m off and stated so, the heading the compass's. The companion sends nothing until the
+/// sonar has localised it in the map, so EKF3 has no position; the pilot flies the route by hand
+/// (ALT_HOLD) meanwhile, as on a dive without GPS. Once EKF3 takes the estimates, GUIDED flies on
+/// from where the vehicle is, within the same bar as the run from the paper's fix.
+#[test]
+fn without_a_good_fix_the_vehicle_waits_until_localised_then_flies_the_route() {
+    let Some(sitl) = sitl_binary() else { return };
+    let r = closed_loop(&sitl, "loose-fix", "", true, 360, Estimates::Oislam, Start::Loose { off_m: 10.0 });
+    let texts = texts(&r);
+    assert!(
+        texts.iter().any(|t| t == "oislam: localising in the map, no estimates until the sonar finds where it is"),
+        "{texts:?}"
+    );
+    assert!(texts.iter().any(|t| t == "oislam: localised in the map; estimates start"), "never localised: {r:#}");
+    let at = |k: &str| r[k].as_f64();
+    let (by_hand, first, ekf, guided) =
+        (at("by_hand_s"), at("first_estimate_s"), at("ekf_external_nav_s"), at("armed_s"));
+    eprintln!(
+        "by hand from {by_hand:?} s, the first estimate at {first:?} s, EKF3 on external nav at {ekf:?} s, GUIDED at \
+         {guided:?} s from {:.1} m along the route; cross-track {:.2} m, EKF3 {:.2} m and oislam {:.2} m from the \
+         truth, {:.2} % of {} estimates within 3 sigma",
+        r["guided_from_m"].as_f64().unwrap(),
+        r["cross_track_mean_m"].as_f64().unwrap_or(f64::NAN),
+        r["ekf_error_mean_m"].as_f64().unwrap_or(f64::NAN),
+        r["estimate_error_mean_m"].as_f64().unwrap_or(f64::NAN),
+        100.0 * r["consistent_share"].as_f64().unwrap(),
+        r["estimates_with_covariance"]
+    );
+    // Flown by hand before anything went to EKF3, and far enough for the sonar to localise.
+    assert!(by_hand.zip(first).is_some_and(|(h, f)| h < f), "no hand-flown leg before the first estimate: {r:#}");
+    assert!(r["guided_from_m"].as_f64().unwrap() >= 15.0, "GUIDED took over before the vehicle had moved: {r:#}");
+    assert!(ekf.zip(guided).is_some_and(|(e, g)| e <= g), "GUIDED before EKF3 took the estimates: {r:#}");
+    // The bar of the run from the paper's fix: the route at the planned pace, 1 m cross-track,
+    // depth, the first estimate's yaw within 2 deg and 99 % of the estimates within 3 sigma.
+    assert_eq!(r["failures"].as_array().map(Vec::len), Some(0), "not flown as planned: {r:#}");
+}
+
 #[test]
 fn the_preflight_check_names_what_is_set_wrong_in_sitl() {
     let Some(sitl) = sitl_binary() else { return };
     // The GPS left on, external navigation off, the lever arm 0.4 m from the configuration's.
-    let r =
-        closed_loop(&sitl, "preflight", "GPS1_TYPE,1\nVISO_TYPE,0\nVISO_POS_X,0.30\n", false, 12, Estimates::Oislam);
+    let r = closed_loop(
+        &sitl,
+        "preflight",
+        "GPS1_TYPE,1\nVISO_TYPE,0\nVISO_POS_X,0.30\n",
+        false,
+        12,
+        Estimates::Oislam,
+        Start::Fix,
+    );
     let texts = texts(&r);
     for want in [
         "oislam: VISO_TYPE 0: EKF3 ignores our estimates",

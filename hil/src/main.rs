@@ -110,6 +110,11 @@ enum Command {
         /// reference run, without a companion).
         #[arg(long)]
         feed_truth: bool,
+        /// With --drive: fly the route by hand first (ALT_HOLD, MANUAL_CONTROL), as a pilot does
+        /// while the companion localises and EKF3 has no position; GUIDED from where the vehicle
+        /// is once EKF3 uses external navigation.
+        #[arg(long)]
+        by_hand_until_nav: bool,
         /// With --follow: where the follow report goes (JSON).
         #[arg(long, default_value = "follow-report.json")]
         report: PathBuf,
@@ -301,7 +306,18 @@ fn run(cli: Cli) -> Result<()> {
             println!("{lat:.7},{lon:.7},0,{heading:.0}");
             Ok(())
         }
-        Command::Sonar { mission, speed, tcp, status_to, follow, drive, duration, feed_truth, report } => {
+        Command::Sonar {
+            mission,
+            speed,
+            tcp,
+            status_to,
+            follow,
+            drive,
+            duration,
+            feed_truth,
+            by_hand_until_nav,
+            report,
+        } => {
             anyhow::ensure!(speed > 0.0 && speed <= 100.0, "--speed {speed} must be in (0, 100]");
             let (world, trajectory) = mission.resolve()?;
             let config = MissionConfig { seed: mission.seed, ..MissionConfig::default() };
@@ -319,7 +335,7 @@ fn run(cli: Cli) -> Result<()> {
                     world,
                     &trajectory,
                     config,
-                    &FollowOptions { sitl: sitl.clone(), drive, duration_s: duration, feed_truth },
+                    &FollowOptions { sitl: sitl.clone(), drive, duration_s: duration, feed_truth, by_hand_until_nav },
                     &endpoints,
                     &AtomicBool::new(false),
                 )
@@ -342,8 +358,9 @@ fn run(cli: Cli) -> Result<()> {
                     r.arm_attempts
                 );
                 println!(
-                    "progress {:.1} m of {:.1} m planned ({:.0} %), {:.2} m/s along the route (planned {:.2}); depth error {:.2} m; cross-track {:.2} m mean, {:.2} m max",
-                    r.progress_m,
+                    "in GUIDED from {:.1} m along the route: {:.1} m of {:.1} m planned ({:.0} %), {:.2} m/s along the route (planned {:.2}); depth error {:.2} m; cross-track {:.2} m mean, {:.2} m max",
+                    r.guided_from_m,
+                    r.progress_m - r.guided_from_m,
                     r.planned_m,
                     100.0 * r.covered_share,
                     r.along_track_speed_mps,

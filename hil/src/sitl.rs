@@ -6,7 +6,11 @@
 //! it uses external navigation, asks for GUIDED and arming until the heartbeat shows both, then
 //! flies a carrot along the route at the planned speed with SET_POSITION_TARGET_LOCAL_NED
 //! (position, velocity feed-forward and depth), and ends when the vehicle reaches the route's
-//! end or at the time limit. The report says how far the vehicle got, how fast, how well it held
+//! end or at the time limit. With `--by-hand-until-nav` it first flies the route by hand, as a
+//! pilot does while the companion localises itself in the map and EKF3 has no position yet:
+//! armed in ALT_HOLD, MANUAL_CONTROL sticks steering towards the route a few metres ahead of
+//! where the vehicle is (what the pilot sees); GUIDED takes over from there once EKF3 uses
+//! external navigation. The report says how far the vehicle got, how fast, how well it held
 //! depth and the route, and how far EKF3 and oislam were from SITL's true pose.
 
 use crate::oculus::{Endpoints, SonarDevice, SonarFaults};
@@ -27,8 +31,9 @@ use std::net::TcpStream;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-/// ArduSub's GUIDED mode number.
+/// ArduSub's GUIDED and ALT_HOLD mode numbers.
 const SUB_GUIDED: u32 = 4;
+const SUB_ALT_HOLD: u32 = 2;
 /// The follower speaks as a ground station (ArduPilot takes commands from SYSID_MYGCS).
 const GCS: (u8, u8) = (255, 190);
 
@@ -67,11 +72,16 @@ pub struct FollowReport {
     pub ekf_external_nav_s: Option<f64>,
     pub armed_s: Option<f64>,
     pub arm_attempts: u32,
-    /// The route and how far along it the carrot (the plan) got by the end.
+    /// Flown by hand first (`--by-hand-until-nav`): when the heartbeat showed ALT_HOLD and
+    /// armed, and the station along the route where GUIDED took over.
+    pub by_hand_s: Option<f64>,
+    pub guided_from_m: f64,
+    /// The route, and how far along it the carrot (the plan) went in GUIDED.
     pub route_m: f64,
     pub planned_m: f64,
     /// How far along the route the vehicle got (furthest station of its true position), its
-    /// share of the planned distance, and its mean speed along the route against the plan.
+    /// share of the planned distance (from `guided_from_m`), and its mean speed along the route
+    /// against the plan.
     pub progress_m: f64,
     pub covered_share: f64,
     /// Mean speeds along the route once armed: the vehicle's and the carrot's.
@@ -84,8 +94,9 @@ pub struct FollowReport {
     pub cross_track_max_m: f64,
     /// "EKF3 lane switch" messages seen.
     pub ekf_lane_switches: u32,
-    /// EKF3's LOCAL_POSITION_NED and oislam's VISION_POSITION_ESTIMATE (forwarded by SITL)
-    /// against SITL's true position, mean horizontal error in metres, and how many of each.
+    /// EKF3's LOCAL_POSITION_NED (once it uses external navigation) and oislam's
+    /// VISION_POSITION_ESTIMATE (forwarded by SITL) against SITL's true position, mean
+    /// horizontal error in metres, and how many of each.
     pub ekf_error_mean_m: f64,
     pub ekf_positions: u64,
     pub estimate_error_mean_m: f64,
@@ -100,6 +111,8 @@ pub struct FollowReport {
     /// The first of oislam's estimates: its yaw against SIM_STATE's, degrees; and the largest
     /// such error over the estimates of the following 60 s.
     pub first_estimate_yaw_error_deg: Option<f64>,
+    /// When the first of oislam's estimates arrived (seconds from the start).
+    pub first_estimate_s: Option<f64>,
     pub early_yaw_error_max_deg: f64,
     /// Share of oislam's estimates whose north, east and yaw errors against SITL's truth (moved
     /// to the DVL, whose position the estimate is: VISO_POS_X/Y) each lie within 3 of the
@@ -186,6 +199,52 @@ pub fn station_near(p: Point2, route: &[Point2], window: Option<(f64, f64)>) -> 
     best
 }
 
+/// A pilot's sticks (each in [-1000, 1000]; `z` 500 holds depth in ALT_HOLD).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sticks {
+    pub forward: i16,
+    pub throttle: i16,
+    pub yaw: i16,
+}
+
+impl Sticks {
+    fn to_message(self, target: u8) -> mav::MANUAL_CONTROL_DATA {
+        mav::MANUAL_CONTROL_DATA { x: self.forward, y: 0, z: self.throttle, r: self.yaw, target, ..Default::default() }
+    }
+}
+
+/// How a pilot flies the route by hand: turn towards the route 4 m ahead of where the vehicle
+/// is, forward at the planned speed (slower while turning), the throttle towards the planned
+/// depth. Returns the sticks and the vehicle's station along the route (kept for the next call,
+/// so that a route that passes close to itself does not make it jump).
+pub fn hand_sticks(v: &VehicleState, route: &[Point2], station: f64, trajectory: &Trajectory) -> (Sticks, f64) {
+    let (here, _) = station_near(v.pose.translation(), route, Some((station, 10.0)));
+    let ahead = point_at(route, here + 4.0) - v.pose.translation();
+    let turn = {
+        let d = ahead.y.atan2(ahead.x) - v.pose.yaw;
+        d.sin().atan2(d.cos())
+    };
+    let speed = trajectory.speed_mps * turn.cos().max(0.0);
+    let forward = (350.0 * speed / 0.5 + 800.0 * (speed - v.surge)).clamp(0.0, 700.0);
+    let yaw = (1200.0 * turn).clamp(-500.0, 500.0);
+    // Positive throttle climbs: deeper than planned asks for up.
+    let throttle = (500.0 + 300.0 * (v.depth - trajectory.depth_m)).clamp(200.0, 800.0);
+    (Sticks { forward: forward as i16, throttle: throttle as i16, yaw: yaw as i16 }, here)
+}
+
+/// The point `s` metres along `route` (its ends beyond them).
+fn point_at(route: &[Point2], s: f64) -> Point2 {
+    let mut along = 0.0;
+    for w in route.windows(2) {
+        let len = w[0].distance(w[1]);
+        if len > 0.0 && along + len >= s {
+            return w[0] + (w[1] - w[0]).scale(((s - along) / len).max(0.0));
+        }
+        along += len;
+    }
+    route.last().copied().unwrap_or_default()
+}
+
 fn route_length(route: &[Point2]) -> f64 {
     route.windows(2).map(|w| w[0].distance(w[1])).sum()
 }
@@ -245,6 +304,9 @@ pub struct FollowOptions {
     pub drive: bool,
     /// Stop after this many seconds (default: when the route is flown).
     pub duration_s: Option<f64>,
+    /// With `drive`: fly by hand (ALT_HOLD, MANUAL_CONTROL) until EKF3 uses external
+    /// navigation, then GUIDED from where the vehicle is.
+    pub by_hand_until_nav: bool,
     /// Be the companion too: set the EKF origin to the world's georeference and send SITL's
     /// own true pose as VISION_POSITION_ESTIMATE at 10 Hz. The reference run that tells what
     /// of a run's EKF3 behaviour (lane switches) is SITL's and what is the companion's.
@@ -283,11 +345,13 @@ pub fn follow(
         (None, Vec::new(), Vec::new());
     let mut crab = Vec::new();
     let lever = Point2::new(config.sensors.dvl_offset_m[0], config.sensors.dvl_offset_m[1]);
-    let (mut first_estimate_s, mut consistent) = (None, 0u64);
+    let mut consistent = 0u64;
     let mut row =
         TrackRow { ekf: [f64::NAN; 2], estimate: [f64::NAN; 3], attitude_yaw: f64::NAN, ..TrackRow::default() };
     // The carrot's station along the route, tracked continuously.
     let mut carrot_station = 0.0;
+    // Where the hand-flown vehicle is along the route.
+    let mut hand_station = 0.0;
     let mut samples = Vec::new();
     let start = Instant::now();
     let (mut next_heartbeat, mut next_target, mut next_arm, mut carrot_t) = (0.0, 0.0, 0.0, 0.0);
@@ -377,10 +441,26 @@ pub fn follow(
                     let armed = h.base_mode.contains(mav::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
                     if armed && h.custom_mode == SUB_GUIDED && report.armed_s.is_none() {
                         report.armed_s = Some(t);
+                        // From the hand-flown leg on: the plan starts where the vehicle is.
+                        if let Some(v) = state.filter(|_| report.by_hand_s.is_some()) {
+                            let here = station_near(v.pose.translation(), &route, Some((hand_station, 10.0))).0;
+                            while carrot_station < here && !carrot.finished() {
+                                carrot.step(config.step_s);
+                                carrot_station =
+                                    station_near(carrot.state.pose.translation(), &route, Some((carrot_station, 10.0)))
+                                        .0;
+                            }
+                            report.guided_from_m = carrot_station;
+                        }
+                    }
+                    if armed && h.custom_mode == SUB_ALT_HOLD && report.by_hand_s.is_none() {
+                        report.by_hand_s = Some(t);
                     }
                 }
                 mav::MavMessage::LOCAL_POSITION_NED(p) if header.system_id == target as u32 => {
-                    if let Some(tr) = truth_ned {
+                    // EKF3's position is judged once it navigates on the estimates (before it,
+                    // on a start without a fix, it has none to speak of).
+                    if let Some(tr) = truth_ned.filter(|_| report.ekf_external_nav_s.is_some()) {
                         report.ekf_positions += 1;
                         ekf_errors.push(Point2::new(p.x as f64, p.y as f64).distance(tr));
                     }
@@ -402,7 +482,7 @@ pub fn follow(
                         let d = v.yaw as f64 - y;
                         let yaw_error = d.sin().atan2(d.cos());
                         estimate_yaw_errors.push(yaw_error.to_degrees());
-                        let since = *first_estimate_s.get_or_insert(t);
+                        let since = *report.first_estimate_s.get_or_insert(t);
                         report.first_estimate_yaw_error_deg.get_or_insert(yaw_error.to_degrees());
                         if t - since <= 60.0 {
                             report.early_yaw_error_max_deg =
@@ -433,14 +513,21 @@ pub fn follow(
             }
         }
         // GUIDED needs a position and arming a healthy VisOdom: ask once EKF3 navigates on
-        // the estimates, and again (backing off) until the heartbeat shows both.
-        if drive && report.ekf_external_nav_s.is_some() && report.armed_s.is_none() && t >= next_arm {
+        // the estimates, and again (backing off) until the heartbeat shows both. By hand,
+        // ALT_HOLD needs neither: ask for it from the start.
+        let by_hand = options.by_hand_until_nav && report.ekf_external_nav_s.is_none();
+        let mode = if by_hand { SUB_ALT_HOLD } else { SUB_GUIDED };
+        let pending = if by_hand {
+            report.by_hand_s.is_none()
+        } else {
+            report.ekf_external_nav_s.is_some() && report.armed_s.is_none()
+        };
+        if drive && pending && state.is_some() && t >= next_arm {
             report.arm_attempts += 1;
             next_arm = t + (2.0 * report.arm_attempts as f64).min(8.0);
-            out.extend(enc.encode_message(
-                GCS,
-                &command(target, mav::MavCmd::MAV_CMD_DO_SET_MODE, [1.0, SUB_GUIDED as f32, 0.0]),
-            ));
+            out.extend(
+                enc.encode_message(GCS, &command(target, mav::MavCmd::MAV_CMD_DO_SET_MODE, [1.0, mode as f32, 0.0])),
+            );
             out.extend(
                 enc.encode_message(GCS, &command(target, mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0])),
             );
@@ -456,8 +543,16 @@ pub fn follow(
             }
             report.pings_sent += sonar.turn(t, &s, sonar_endpoints, SonarFaults::default())?.pings_sent as u64;
         }
+        if let (Some(v), true, None) = (state, report.by_hand_s.is_some(), report.armed_s) {
+            if t >= next_target {
+                next_target = t + 0.1;
+                let (sticks, station) = hand_sticks(&v, &route, hand_station, trajectory);
+                hand_station = station;
+                out.extend(enc.encode_message(GCS, &mav::MavMessage::MANUAL_CONTROL(sticks.to_message(target))));
+            }
+        }
         if let Some(armed) = report.armed_s.filter(|_| drive) {
-            // The carrot starts when the vehicle is armed.
+            // The carrot starts when the vehicle is armed (where it is, after a hand-flown leg).
             while carrot_t < t - armed {
                 carrot.step(config.step_s);
                 carrot_t += config.step_s;
@@ -521,10 +616,11 @@ pub fn follow(
     report.consistent_share = consistent as f64 / report.estimates_with_covariance.max(1) as f64;
     if let Some(armed) = report.armed_s {
         let flown = report.wall_s - armed;
-        report.planned_m = carrot_station;
-        report.covered_share = if report.planned_m > 0.0 { report.progress_m / report.planned_m } else { 0.0 };
+        let progress = report.progress_m - report.guided_from_m;
+        report.planned_m = carrot_station - report.guided_from_m;
+        report.covered_share = if report.planned_m > 0.0 { progress / report.planned_m } else { 0.0 };
         if flown > 0.0 {
-            report.along_track_speed_mps = report.progress_m / flown;
+            report.along_track_speed_mps = progress / flown;
             report.planned_speed_mps = report.planned_m / flown;
         }
     }

@@ -18,7 +18,9 @@
 //! - The **core** thread owns the recorder and the [`Companion`]: it records each input before
 //!   it parses it, answers the autopilot through the link's channel and publishes a snapshot for
 //!   the page. It is a plain thread, so that a keyframe's optimisation never stalls the I/O.
-//! - The **web** task serves the page from the latest snapshot; it changes nothing.
+//! - The **web** task serves the page from the latest snapshot. The one request that changes
+//!   anything, the pilot's coarse start (`POST /localisation/start`, refused without the
+//!   configured token), goes to the core as a record like any input, so the recording keeps it.
 //!
 //! SIGINT or SIGTERM (or `stop`) turns the shutdown signal: each task returns at its next
 //! await, the channel to the core closes, and the core drains what is queued, closes the

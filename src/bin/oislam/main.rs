@@ -96,8 +96,13 @@ enum Command {
         #[arg(long, default_value_t = 800)]
         width: u32,
     },
-    /// Summarise a recording: metadata, records per stream, time span, damage.
-    Record { recording: PathBuf },
+    /// Summarise a recording: source, tool, start, records per stream, time span, damage.
+    Record {
+        recording: PathBuf,
+        /// Print the recording's whole metadata (the configuration it ran with) as JSON first.
+        #[arg(long)]
+        json: bool,
+    },
     /// Run sonar SLAM over a recording and write trajectories, map, graph and report.
     Slam {
         recording: PathBuf,
@@ -203,7 +208,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::World { command } => sim::world_command(command),
         Command::Ping { recording, index, out, width } => record::render_ping(&recording, index, &out, width),
-        Command::Record { recording } => record::record_info(&recording),
+        Command::Record { recording, json } => record::record_info(&recording, json),
         Command::Slam { recording, map, no_oi, registration, config, out } => {
             slam::slam(&recording, map.as_deref(), no_oi, registration, config.as_deref(), &out)
         }

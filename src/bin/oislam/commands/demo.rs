@@ -85,18 +85,23 @@ pub fn demo(out: &Path, long: bool, seed: u64, registration: RegistrationKind) -
     }
     println!();
     println!(
-        "{:<16} {:<9} {:>9} {:>9} {:>10} {:>10} {:>12}",
-        "mission", "method", "MAE m", "RMSE m", "MAE deg", "RMSE deg", "map MAE m"
+        "{:<16} {:<9} {:>12} | {:>9} {:>9} {:>10} {:>10}",
+        "mission", "method", "map MAE m", "MAE m", "RMSE m", "MAE deg", "RMSE deg"
     );
     for (mission, reps) in &rows {
         for (name, r) in ["proposed", "baseline"].iter().zip(reps) {
             let (Some(m), Some(a)) = (&r.slam_metrics, &r.slam_absolute_metrics) else { continue };
             println!(
-                "{mission:<16} {name:<9} {:>9.3} {:>9.3} {:>10.2} {:>10.2} {:>12.3}",
-                m.position_mae_m, m.position_rmse_m, m.yaw_mae_deg, m.yaw_rmse_deg, a.position_mae_m
+                "{mission:<16} {name:<9} {:>12.3} | {:>9.3} {:>9.3} {:>10.2} {:>10.2}",
+                a.position_mae_m, m.position_mae_m, m.position_rmse_m, m.yaw_mae_deg, m.yaw_rmse_deg
             );
         }
     }
+    println!(
+        "map MAE: the error in the map's frame, which ArduSub navigates on. Right of the bar, the paper's Table I \
+         metric, each pose relative to the first keyframe's: the baseline keeps the initial fix's error (sigma 1 m, \
+         1 deg) all the way, which that metric does not see; the proposed method corrects it, which it counts as error."
+    );
     for (mission, csv) in &lap_tables {
         println!("\n{mission}, lap by lap (MAE m relative to the first keyframe, then in the map frame):");
         println!(
@@ -109,7 +114,7 @@ pub fn demo(out: &Path, long: bool, seed: u64, registration: RegistrationKind) -
         }
     }
     println!(
-        "errors relative to the first keyframe (the paper's Table I) and in the map frame; in each mission folder: \
+        "in each mission folder: \
          proposed.tum, baseline.tum, ground_truth.tum, overlay.png (green truth, yellow proposed, red baseline, \
          cyan sonar map, magenta overhead-image factors from the measured pose to the estimate, orange loop closures, \
          white bar 10 m) under {}",

@@ -103,13 +103,39 @@ pub fn render_ping(recording: &Path, index: usize, out: &Path, width: u32) -> Re
     bail!("{}: has {seen} pings; no ping {index}", recording.display())
 }
 
+/// Who wrote a recording, in words: the companion, the simulator (its mission) or an import.
+fn recording_source(meta: &serde_json::Map<String, serde_json::Value>) -> String {
+    let text = |k: &str| meta.get(k).map(|v| v.as_str().map_or_else(|| v.to_string(), str::to_string));
+    if let Some(from) = text("imported_from") {
+        format!("imported from {from}")
+    } else if let Some(world) = text("world") {
+        let trajectory = text("trajectory").unwrap_or_default();
+        format!("oislam sim, {world} {trajectory}, seed {}", text("seed").unwrap_or_default())
+    } else {
+        text("source").unwrap_or_else(|| "unknown".into())
+    }
+}
+
 pub fn file_stem(p: &Path) -> String {
     p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "ping".into())
 }
 
-pub fn record_info(recording: &Path) -> Result<()> {
+/// What a person needs of a recording; `json`: its whole metadata too.
+pub fn record_info(recording: &Path, json: bool) -> Result<()> {
     let mut reader = RecordReader::open(recording)?;
-    println!("metadata: {}", serde_json::Value::Object(reader.metadata()?.clone()));
+    let meta = reader.metadata()?.clone();
+    if json {
+        println!("{}", serde_json::Value::Object(meta.clone()));
+    }
+    println!("{}", recording.display());
+    println!("  source  {}", recording_source(&meta));
+    if let Some(tool) = meta.get("tool").and_then(|t| t.as_str()) {
+        println!("  tool    {tool}");
+    }
+    if let Some(ns) = meta.get("created_unix_ns").and_then(|t| t.as_u64()) {
+        let at = std::time::UNIX_EPOCH + std::time::Duration::from_nanos(ns);
+        println!("  started {}", httpdate::fmt_http_date(at));
+    }
     let mut counts = std::collections::BTreeMap::<String, (u64, u64)>::new();
     let (mut first, mut last) = (None, 0);
     let mut damage = None;
@@ -125,18 +151,21 @@ pub fn record_info(recording: &Path) -> Result<()> {
             Err(e) => damage = Some(e),
         }
     }
-    for (s, (n, b)) in &counts {
-        println!("{s:<14} {n:>8} records {b:>12} bytes");
-    }
     if let Some(f) = first {
-        println!("time span {:.3} s", (last - f) as f64 * 1e-9);
+        println!("  span    {:.3} s", (last - f) as f64 * 1e-9);
     }
-    if let Some(text) = oislam::record::damage_summary(reader.damage()) {
-        println!("{text}");
+    println!("  streams");
+    for (s, (n, b)) in &counts {
+        println!("    {s:<14} {n:>8} records {b:>12} bytes");
+    }
+    match oislam::record::damage_summary(reader.damage()) {
+        Some(text) => println!("  damage  {text}"),
+        None if reader.truncated_tail.is_none() => println!("  damage  none"),
+        None => {}
     }
     if let Some(off) = reader.truncated_tail {
         println!(
-            "the last record is cut off at byte {off} (the recording was interrupted); everything before it is intact"
+            "  damage  the last record is cut off at byte {off} (the recording was interrupted); everything before it is intact"
         );
     }
     if let Some(e) = damage {
