@@ -134,7 +134,9 @@ fn the_commands_shown_over_the_simulated_mission_run() {
             let looks_like_file = a.contains('/') || a.contains('.');
             !looks_like_file || dir.join(a).exists() || Path::new(a).is_absolute() || is_output(&args, a)
         });
-        if NOT_RUN.contains(&sub) || !inputs_exist {
+        // A page served (`--http`) stays up until Ctrl-C.
+        let serves = args.iter().any(|a| a == "--http");
+        if NOT_RUN.contains(&sub) || serves || !inputs_exist {
             continue;
         }
         let out = Command::new(binary("oislam")).current_dir(&dir).args(&args).output().unwrap();

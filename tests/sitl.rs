@@ -238,10 +238,9 @@ fn without_a_good_fix_the_vehicle_waits_until_localised_then_flies_the_route() {
     let Some(sitl) = sitl_binary() else { return };
     let r = closed_loop(&sitl, "loose-fix", "", true, 360, Estimates::Oislam, Start::Loose { off_m: 10.0 });
     let texts = texts(&r);
-    assert!(
-        texts.iter().any(|t| t == "oislam: localising in the map, no estimates until the sonar finds where it is"),
-        "{texts:?}"
-    );
+    // The pilot is told (the first notice may come before the follower listens: the heading's
+    // "localising next" comes later).
+    assert!(texts.iter().any(|t| t.starts_with("oislam:") && t.contains("localising")), "{texts:?}");
     assert!(texts.iter().any(|t| t == "oislam: localised in the map; estimates start"), "never localised: {r:#}");
     let at = |k: &str| r[k].as_f64();
     let (by_hand, first, ekf, guided) =

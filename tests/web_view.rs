@@ -151,6 +151,10 @@ fn the_page_follows_a_replay_in_chromium() {
         assert!(seen["last"]["tiles"].as_u64().unwrap() > 0, "no map tiles drawn: {seen}");
         assert_eq!(seen["reloaded"]["status"], seen["last"]["status"], "a reload shows something else");
         assert!(std::fs::metadata(&page).unwrap().len() > 10_000, "the screenshot is empty");
+        // docs/img/make.sh keeps it for the guide.
+        if let Some(keep) = std::env::var_os("OISLAM_SCREENSHOT") {
+            std::fs::copy(&page, keep).unwrap();
+        }
     } else {
         eprintln!(
             "SKIPPED the browser check: needs {chromium} (Debian's chromium), node, and web/node_modules (npm ci in web/; .ci/setup test does both)"

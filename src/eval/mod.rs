@@ -1,4 +1,5 @@
-//! Pictures for people: the world, sonar pings. (Metrics arrive with the SLAM evaluation.)
+//! Metrics against the truth, and pictures for people (with words: [`lettering`]).
 
+pub mod lettering;
 pub mod metrics;
 pub mod pictures;

@@ -1,5 +1,6 @@
 //! Pictures of worlds and pings.
 
+use super::lettering::Lettering;
 use crate::geometry::Point2;
 use crate::raster::{draw_dot, draw_line, draw_outline};
 use crate::sim::World;
@@ -99,53 +100,228 @@ fn copper(v: u8) -> [u8; 3] {
     [(255.0 * (1.25 * t).min(1.0)) as u8, (255.0 * 0.7812 * t) as u8, (255.0 * 0.4975 * t) as u8]
 }
 
-/// A trajectory to draw in the overlay, with its colour.
-pub struct Track<'a> {
-    pub trajectory: &'a crate::eval::metrics::Trajectory,
-    pub colour: [u8; 3],
+/// What an overlay layer is drawn as.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Shape {
+    /// A polyline (a trajectory).
+    Track(Vec<Point2>),
+    /// Dots (the sonar map).
+    Points(Vec<Point2>),
+    /// Segments, each with a dot at its first end (factors: the measured pose to the estimate).
+    Segments(Vec<(Point2, Point2)>),
 }
 
-/// The paper's Fig. 6: the overhead image with the ground truth and estimated trajectories,
-/// the sonar map, factor lines (loop closures, overhead-image factors) and a 10 m scale bar
-/// (bottom left, white). Everything is in the map frame (NED metres from the georeference).
-pub fn overlay_picture(
-    world: &World,
-    resolution_m: f64,
-    truth: &crate::eval::metrics::Trajectory,
-    tracks: &[Track],
-    map: &[Point2],
-    lines: &[(Point2, Point2, [u8; 3])],
-) -> RgbImage {
-    let camera = CameraModel { resolution_m, texture: false, ..CameraModel::default() };
-    let ov = render_overhead(world, &camera);
-    let mut img = ov.rgb;
-    for p in img.pixels_mut() {
-        *p = Rgb(p.0.map(|c| (c as f64 * 0.55) as u8));
-    }
-    let px = |ned: Point2| ov.grid.ned_to_pixel(ned);
-    for p in map {
-        draw_dot(&mut img, px(*p), 0, [90, 220, 255]);
-    }
-    for (a, b, colour) in lines {
-        draw_line(&mut img, px(*a), px(*b), *colour);
-        draw_dot(&mut img, px(*a), 1, *colour);
-    }
-    let polyline = |img: &mut RgbImage, pts: Vec<Point2>, colour: [u8; 3]| {
-        for w in pts.windows(2) {
-            draw_line(img, px(w[0]), px(w[1]), colour);
+/// One layer of the overlay: its name in the legend, its colour and its shape, in the map frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Layer {
+    pub name: String,
+    pub colour: [u8; 3],
+    pub shape: Shape,
+}
+
+/// The paper's Fig. 6, saying what it shows: the overhead image (dimmed), the layers drawn over
+/// it in order, a title, a legend in words and a scale bar in metres. Drawn as a PNG and, so
+/// that a reader can zoom into a pier, as an SVG of the same layers over the same image.
+pub struct Overlay {
+    pub title: String,
+    pub layers: Vec<Layer>,
+    background: RgbImage,
+    grid: crate::overhead::ImageGrid,
+}
+
+/// The scale bar's length, metres.
+const SCALE_BAR_M: f64 = 10.0;
+
+impl Overlay {
+    /// The world's overhead view at `resolution_m` metres a pixel, no layers yet.
+    pub fn new(world: &World, resolution_m: f64, title: impl Into<String>) -> Self {
+        let camera = CameraModel { resolution_m, texture: false, ..CameraModel::default() };
+        let ov = render_overhead(world, &camera);
+        let mut background = ov.rgb;
+        for p in background.pixels_mut() {
+            *p = Rgb(p.0.map(|c| (c as f64 * 0.55) as u8));
         }
-    };
-    polyline(&mut img, truth.poses.iter().map(|p| p.translation()).collect(), [60, 255, 60]);
-    for t in tracks {
-        polyline(&mut img, t.trajectory.poses.iter().map(|p| p.translation()).collect(), t.colour);
+        Overlay { title: title.into(), layers: Vec::new(), background, grid: ov.grid }
     }
-    let (h, bar) = (img.height() as f64, 10.0 / resolution_m);
-    for dy in 0..3 {
-        let y = h - 12.0 - dy as f64;
-        draw_line(&mut img, (10.0, y), (10.0 + bar, y), [255, 255, 255]);
+
+    /// Adds a layer on top; an empty one is left out (and out of the legend).
+    pub fn layer(&mut self, name: impl Into<String>, colour: [u8; 3], shape: Shape) {
+        let empty = match &shape {
+            Shape::Track(p) | Shape::Points(p) => p.is_empty(),
+            Shape::Segments(s) => s.is_empty(),
+        };
+        if !empty {
+            self.layers.push(Layer { name: name.into(), colour, shape });
+        }
     }
-    for x in [10.0, 10.0 + bar] {
-        draw_line(&mut img, (x, h - 18.0), (x, h - 8.0), [255, 255, 255]);
+
+    fn px(&self, ned: Point2) -> (f64, f64) {
+        self.grid.ned_to_pixel(ned)
     }
-    img
+
+    /// The PNG's picture; without `lettering`, the same without words.
+    pub fn to_image(&self, lettering: Option<&Lettering>) -> RgbImage {
+        let mut img = self.background.clone();
+        for layer in &self.layers {
+            let c = layer.colour;
+            match &layer.shape {
+                Shape::Points(points) => points.iter().for_each(|p| draw_dot(&mut img, self.px(*p), 0, c)),
+                Shape::Track(points) => {
+                    for w in points.windows(2) {
+                        draw_line(&mut img, self.px(w[0]), self.px(w[1]), c);
+                    }
+                }
+                // Factors are few and short: two pixels wide with a dot, so that they show.
+                Shape::Segments(segments) => {
+                    for (a, b) in segments {
+                        let (a, b) = (self.px(*a), self.px(*b));
+                        draw_line(&mut img, a, b, c);
+                        draw_line(&mut img, (a.0 + 1.0, a.1), (b.0 + 1.0, b.1), c);
+                        draw_dot(&mut img, a, 2, c);
+                    }
+                }
+            }
+        }
+        let (h, bar) = (img.height() as f64, SCALE_BAR_M / self.grid.resolution);
+        for dy in 0..3 {
+            let y = h - 12.0 - dy as f64;
+            draw_line(&mut img, (10.0, y), (10.0 + bar, y), [255, 255, 255]);
+        }
+        for x in [10.0, 10.0 + bar] {
+            draw_line(&mut img, (x, h - 18.0), (x, h - 8.0), [255, 255, 255]);
+        }
+        if let Some(l) = lettering {
+            l.draw(
+                &mut img,
+                &format!("{SCALE_BAR_M:.0} m"),
+                (14.0 + bar as f32, h as f32 - 24.0),
+                14.0,
+                [255, 255, 255],
+            );
+            self.legend_box(&mut img, l);
+        }
+        img
+    }
+
+    /// The title and the legend, top left, on a dark panel.
+    fn legend_box(&self, img: &mut RgbImage, l: &Lettering) {
+        let (title_px, entry_px, pad, swatch) = (16.0, 13.0, 6.0, 18.0);
+        let rows = self.layers.len() as f32;
+        let width = self
+            .layers
+            .iter()
+            .map(|x| swatch + 6.0 + l.width(&x.name, entry_px))
+            .fold(l.width(&self.title, title_px), f32::max)
+            + 2.0 * pad;
+        let height = pad * 2.0 + title_px + 6.0 + rows * (entry_px + 4.0);
+        let (w, h) = ((width as u32).min(img.width()), (height as u32).min(img.height()));
+        for y in 0..h {
+            for x in 0..w {
+                let p = img.get_pixel_mut(x + 4, y + 4);
+                *p = Rgb(p.0.map(|c| (c as f32 * 0.3) as u8));
+            }
+        }
+        let (x0, mut y) = (4.0 + pad, 4.0 + pad);
+        l.draw(img, &self.title, (x0, y), title_px, [255, 255, 255]);
+        y += title_px + 6.0;
+        for layer in &self.layers {
+            let mid = (y + entry_px * 0.55) as f64;
+            for dy in [-1.0, 0.0, 1.0] {
+                draw_line(img, (x0 as f64, mid + dy), ((x0 + swatch) as f64, mid + dy), layer.colour);
+            }
+            l.draw(img, &layer.name, (x0 + swatch + 6.0, y), entry_px, [235, 235, 235]);
+            y += entry_px + 4.0;
+        }
+    }
+
+    /// The same figure as SVG: the dimmed image embedded as PNG, the layers as vectors (a pixel
+    /// of the image is one unit), the words as text.
+    pub fn to_svg(&self) -> Result<String, image::ImageError> {
+        use base64::Engine;
+        use std::fmt::Write;
+        let mut png = Vec::new();
+        PngEncoder::new(&mut png).write_image(
+            &self.background,
+            self.background.width(),
+            self.background.height(),
+            image::ExtendedColorType::Rgb8,
+        )?;
+        let (w, h) = (self.background.width(), self.background.height());
+        let rgb = |c: [u8; 3]| format!("#{:02x}{:02x}{:02x}", c[0], c[1], c[2]);
+        let mut s = String::new();
+        // Writing into a String cannot fail.
+        let _ =
+            writeln!(s, r#"<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {w} {h}" width="{w}" height="{h}">"#);
+        let _ = writeln!(
+            s,
+            r#"<image width="{w}" height="{h}" href="data:image/png;base64,{}"/>"#,
+            base64::engine::general_purpose::STANDARD.encode(&png)
+        );
+        for layer in &self.layers {
+            let c = rgb(layer.colour);
+            let _ = writeln!(s, r#"<g id="{}" stroke="{c}" fill="{c}">"#, escape(&layer.name));
+            match &layer.shape {
+                Shape::Points(points) => {
+                    for p in points {
+                        let (x, y) = self.px(*p);
+                        let _ = writeln!(s, r#"<circle cx="{x:.2}" cy="{y:.2}" r="0.6" stroke="none"/>"#);
+                    }
+                }
+                Shape::Track(points) => {
+                    let pts: Vec<String> =
+                        points.iter().map(|p| self.px(*p)).map(|(x, y)| format!("{x:.2},{y:.2}")).collect();
+                    let _ = writeln!(s, r#"<polyline points="{}" fill="none" stroke-width="1"/>"#, pts.join(" "));
+                }
+                Shape::Segments(segments) => {
+                    for (a, b) in segments {
+                        let ((ax, ay), (bx, by)) = (self.px(*a), self.px(*b));
+                        let _ = writeln!(
+                            s,
+                            r#"<line x1="{ax:.2}" y1="{ay:.2}" x2="{bx:.2}" y2="{by:.2}" stroke-width="1.5"/><circle cx="{ax:.2}" cy="{ay:.2}" r="1.5" stroke="none"/>"#
+                        );
+                    }
+                }
+            }
+            let _ = writeln!(s, "</g>");
+        }
+        let bar = SCALE_BAR_M / self.grid.resolution;
+        let _ = writeln!(
+            s,
+            r#"<g stroke="white" fill="white"><line x1="10" y1="{y:.1}" x2="{x2:.1}" y2="{y:.1}" stroke-width="3"/><text x="{tx:.1}" y="{ty:.1}" font-family="DejaVu Sans, sans-serif" font-size="14" stroke="none">{SCALE_BAR_M:.0} m</text></g>"#,
+            y = h as f64 - 13.0,
+            x2 = 10.0 + bar,
+            tx = 14.0 + bar,
+            ty = h as f64 - 10.0
+        );
+        let rows = self.layers.len() as f64;
+        let _ = writeln!(
+            s,
+            r#"<rect x="4" y="4" width="{:.0}" height="{:.0}" fill="black" fill-opacity="0.7"/>"#,
+            20.0 + 9.0 * self.layers.iter().map(|l| l.name.len()).chain([self.title.len()]).max().unwrap_or(0) as f64,
+            40.0 + rows * 17.0
+        );
+        let _ = writeln!(
+            s,
+            r#"<text x="10" y="24" font-family="DejaVu Sans, sans-serif" font-size="16" fill="white">{}</text>"#,
+            escape(&self.title)
+        );
+        for (i, layer) in self.layers.iter().enumerate() {
+            let y = 44.0 + 17.0 * i as f64;
+            let _ = writeln!(
+                s,
+                r##"<line x1="10" y1="{:.1}" x2="28" y2="{:.1}" stroke="{}" stroke-width="3"/><text x="34" y="{y:.1}" font-family="DejaVu Sans, sans-serif" font-size="13" fill="#ebebeb">{}</text>"##,
+                y - 4.0,
+                y - 4.0,
+                rgb(layer.colour),
+                escape(&layer.name)
+            );
+        }
+        let _ = writeln!(s, "</svg>");
+        Ok(s)
+    }
+}
+
+/// Text for XML.
+fn escape(t: &str) -> String {
+    t.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }

@@ -4,13 +4,14 @@ use super::map::{load_map, map_aiding};
 use super::sim::simulate;
 use super::slam::run_slam;
 use anyhow::{Context, Result};
+use oislam::eval::lettering::Lettering;
 use oislam::eval::metrics::evaluate_laps;
-use oislam::eval::pictures::{Track, overlay_picture, save_png};
+use oislam::eval::pictures::{Overlay, Shape, save_png};
 use oislam::overhead::RegistrationKind;
 use oislam::sim::{resolve_trajectory, resolve_world};
 use oislam::slam::driver::{Link, SlamConfig};
 use oislam::slam::offline::OfflineRun;
-use oislam::slam::report::write_outputs;
+use oislam::slam::report::{SlamReport, write_outputs};
 use std::path::Path;
 
 /// The main job on the built-in default: simulate the two fly-throughs of `val-marina` (or the
@@ -27,6 +28,12 @@ pub fn demo(out: &Path, long: bool, seed: u64, registration: RegistrationKind) -
     config.overhead.registration = registration;
     let mut rows = Vec::new();
     let mut lap_tables = Vec::new();
+    let lettering = Lettering::system();
+    if lettering.is_none() {
+        eprintln!(
+            "no DejaVu Sans font (apt install fonts-dejavu-core, or set OISLAM_FONT): the overlays have no words"
+        );
+    }
     for (world_name, trajectory) in missions {
         let dir = out.join(trajectory);
         simulate(world_name, trajectory, seed, None, 0.1, &dir)?;
@@ -44,23 +51,33 @@ pub fn demo(out: &Path, long: bool, seed: u64, registration: RegistrationKind) -
         let world = resolve_world(world_name)?;
         let (proposed, baseline) = (&reports[0].0, &reports[1].0);
         let (kp, kb) = (proposed.keyframe_trajectory(), baseline.keyframe_trajectory());
-        let mut lines: Vec<_> = proposed
-            .slam
-            .global()
-            .accepted
-            .iter()
-            .map(|m| (m.pose.translation(), proposed.slam.values().at(m.key).translation(), [255, 0, 255]))
-            .collect();
-        lines.extend(proposed.slam.links().iter().filter_map(|l| match l {
-            Link::Loop { from, to } => {
-                Some((kp.poses[*from].translation(), kp.poses[*to].translation(), [255, 140, 0]))
-            }
+        let map_mae = |r: &SlamReport| r.slam_absolute_metrics.as_ref().map_or(f64::NAN, |m| m.position_mae_m);
+        let title = format!(
+            "{trajectory}: map-frame MAE {:.2} m proposed, {:.2} m baseline",
+            map_mae(&reports[0].1),
+            map_mae(&reports[1].1)
+        );
+        let mut overlay = Overlay::new(&world, 0.2, title);
+        let points = |t: &oislam::eval::metrics::Trajectory| t.poses.iter().map(|p| p.translation()).collect();
+        overlay.layer("sonar map (proposed)", [90, 220, 255], Shape::Points(proposed.slam.map_points()));
+        let factors = proposed.slam.global().accepted.iter();
+        overlay.layer(
+            "overhead-image factor (measured pose to estimate)",
+            [255, 0, 255],
+            Shape::Segments(
+                factors.map(|m| (m.pose.translation(), proposed.slam.values().at(m.key).translation())).collect(),
+            ),
+        );
+        let loops = proposed.slam.links().iter().filter_map(|l| match l {
+            Link::Loop { from, to } => Some((kp.poses[*from].translation(), kp.poses[*to].translation())),
             _ => None,
-        }));
-        let tracks =
-            [Track { trajectory: &kb, colour: [255, 60, 60] }, Track { trajectory: &kp, colour: [255, 220, 0] }];
-        let img = overlay_picture(&world, 0.2, &proposed.truth, &tracks, &proposed.slam.map_points(), &lines);
-        save_png(&img, &dir.join("overlay.png"))?;
+        });
+        overlay.layer("loop closure", [255, 140, 0], Shape::Segments(loops.collect()));
+        overlay.layer("ground truth", [60, 255, 60], Shape::Track(points(&proposed.truth)));
+        overlay.layer("baseline (no overhead-image factors)", [255, 60, 60], Shape::Track(points(&kb)));
+        overlay.layer("proposed", [255, 220, 0], Shape::Track(points(&kp)));
+        save_png(&overlay.to_image(lettering.as_ref()), &dir.join("overlay.png"))?;
+        std::fs::write(dir.join("overlay.svg"), overlay.to_svg()?)?;
         let laps = resolve_trajectory(trajectory, &world, seed)?.loops as usize;
         if laps > 1 {
             let per = |run: &OfflineRun| evaluate_laps(&run.keyframe_trajectory(), &run.truth, laps);
@@ -117,7 +134,7 @@ pub fn demo(out: &Path, long: bool, seed: u64, registration: RegistrationKind) -
         "in each mission folder: \
          proposed.tum, baseline.tum, ground_truth.tum, overlay.png (green truth, yellow proposed, red baseline, \
          cyan sonar map, magenta overhead-image factors from the measured pose to the estimate, orange loop closures, \
-         white bar 10 m) under {}",
+         white bar 10 m; the same as overlay.svg) under {}",
         out.display()
     );
     Ok(())
