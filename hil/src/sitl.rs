@@ -543,13 +543,13 @@ pub fn follow(
             }
             report.pings_sent += sonar.turn(t, &s, sonar_endpoints, SonarFaults::default())?.pings_sent as u64;
         }
-        if let (Some(v), true, None) = (state, report.by_hand_s.is_some(), report.armed_s) {
-            if t >= next_target {
-                next_target = t + 0.1;
-                let (sticks, station) = hand_sticks(&v, &route, hand_station, trajectory);
-                hand_station = station;
-                out.extend(enc.encode_message(GCS, &mav::MavMessage::MANUAL_CONTROL(sticks.to_message(target))));
-            }
+        if let (Some(v), true, None) = (state, report.by_hand_s.is_some(), report.armed_s)
+            && t >= next_target
+        {
+            next_target = t + 0.1;
+            let (sticks, station) = hand_sticks(&v, &route, hand_station, trajectory);
+            hand_station = station;
+            out.extend(enc.encode_message(GCS, &mav::MavMessage::MANUAL_CONTROL(sticks.to_message(target))));
         }
         if let Some(armed) = report.armed_s.filter(|_| drive) {
             // The carrot starts when the vehicle is armed (where it is, after a hand-flown leg).
@@ -667,6 +667,30 @@ mod tests {
         let back = [Point2::new(0.0, 0.0), Point2::new(10.0, 0.0), Point2::new(0.0, 0.5)];
         assert!(station_near(Point2::new(1.0, 0.3), &back, Some((0.5, 5.0))).0 < 2.0);
         assert!(station_near(Point2::new(1.0, 0.3), &back, Some((18.0, 5.0))).0 > 17.0);
+    }
+
+    #[test]
+    fn the_hand_flown_sticks_turn_towards_the_route_and_hold_the_depth() {
+        let trajectory = Trajectory::through("east", 2.0, 0.5, vec![Point2::new(0.0, 0.0), Point2::new(50.0, 0.0)]);
+        let route = trajectory.route();
+        let at = |x: f64, y: f64, yaw: f64, depth: f64| VehicleState {
+            pose: Pose2::new(x, y, yaw),
+            depth,
+            ..VehicleState::default()
+        };
+        // On the route, facing along it, at depth: straight on, forward, throttle neutral.
+        let (s, station) = hand_sticks(&at(10.0, 0.0, 0.0, 2.0), &route, 10.0, &trajectory);
+        assert!((station - 10.0).abs() < 1e-9 && s.yaw == 0 && s.forward > 300 && s.throttle == 500, "{s:?}");
+        // Turned 90 deg to the left of it (yaw +90 deg in the local frame): turn back, slowly.
+        let (s, _) = hand_sticks(&at(10.0, 0.0, std::f64::consts::FRAC_PI_2, 2.0), &route, 10.0, &trajectory);
+        assert!(s.yaw < -300, "{s:?}");
+        // Off to one side: steer towards the route ahead.
+        let (left, _) = hand_sticks(&at(10.0, 3.0, 0.0, 2.0), &route, 10.0, &trajectory);
+        let (right, _) = hand_sticks(&at(10.0, -3.0, 0.0, 2.0), &route, 10.0, &trajectory);
+        assert!(left.yaw.signum() == -right.yaw.signum() && left.yaw != 0, "{left:?} {right:?}");
+        // Too shallow: throttle down; too deep: up.
+        assert!(hand_sticks(&at(10.0, 0.0, 0.0, 0.5), &route, 10.0, &trajectory).0.throttle < 500);
+        assert!(hand_sticks(&at(10.0, 0.0, 0.0, 3.0), &route, 10.0, &trajectory).0.throttle > 500);
     }
 
     #[test]

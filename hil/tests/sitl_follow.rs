@@ -116,7 +116,13 @@ fn follower_drives_a_sitl_stand_in_along_the_route() {
         status: UdpSocket::bind("127.0.0.1:0").unwrap(),
         status_to: UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap(),
     };
-    let options = FollowOptions { sitl: addr.to_string(), drive: true, duration_s: Some(7.0), feed_truth: false };
+    let options = FollowOptions {
+        sitl: addr.to_string(),
+        drive: true,
+        duration_s: Some(7.0),
+        feed_truth: false,
+        by_hand_until_nav: false,
+    };
     let report =
         follow(world, &trajectory, MissionConfig::default(), &options, &sonar, &AtomicBool::new(false)).unwrap();
     let heard = stand_in.join().unwrap();

@@ -242,7 +242,7 @@ impl AutopilotConfig {
 }
 
 impl CompanionConfig {
-    /// The SLAM parameters as run: the sonar's mounting is configured once, in [mounting].
+    /// The SLAM parameters as run: the sonar's mounting is configured once, in `[mounting]`.
     pub fn effective_slam(&self) -> SlamConfig {
         let mut slam = self.slam.clone();
         let p = &mut slam.projection;

@@ -2,7 +2,7 @@
 //! to the core as a record (stamped on arrival, before any parsing, so that a recording holds
 //! what came) and writes what the core sends back. Framing is the intake's job; a transport
 //! only moves bytes. Each transport (UDP in/out for BlueOS router endpoints, TCP in/out for
-//! SITL, serial for a Pixhawk on USB) is one function of the same shape over [`LinkIo`]. A lost
+//! SITL, serial for a Pixhawk on USB) is one function of the same shape over `LinkIo`. A lost
 //! link is reopened with a growing back-off (0.5 s to 5 s), never in a spin; the task stops
 //! when the shutdown signal turns.
 

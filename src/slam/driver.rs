@@ -489,7 +489,7 @@ impl Slam {
     }
 
     /// The absolute heading at `t`, interpolated, or held at the ends for up to
-    /// [`MAX_COMPASS_HOLD_S`]: none where the compass was not known (a magnetometer filter
+    /// `MAX_COMPASS_HOLD_S`: none where the compass was not known (a magnetometer filter
     /// restarting, an AHRS realigning its yaw).
     pub fn compass_at(&self, t: f64) -> Option<f64> {
         let i = self.compass.partition_point(|c| c.0 < t);
