@@ -325,3 +325,98 @@ impl Overlay {
 fn escape(t: &str) -> String {
     t.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
+
+/// One line of a plot: its name in the legend, its colour, and its (x, y) points.
+pub struct Series<'a> {
+    pub name: &'a str,
+    pub colour: [u8; 3],
+    pub points: Vec<(f64, f64)>,
+}
+
+/// A round step near `range / 6`: 1, 2 or 5 times a power of ten.
+fn tick_step(range: f64) -> f64 {
+    let raw = (range / 6.0).max(1e-9);
+    let power = 10f64.powf(raw.log10().floor());
+    [1.0, 2.0, 5.0, 10.0].into_iter().map(|m| m * power).find(|s| *s >= raw).unwrap_or(10.0 * power)
+}
+
+/// A line plot on a dark background: axes from zero with round ticks, their labels, a title and
+/// a legend (the words need `lettering`; without it the plot has lines and ticks only).
+pub fn line_plot(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+    lettering: Option<&Lettering>,
+) -> RgbImage {
+    let (w, h) = (960u32, 440u32);
+    let (left, right, top, bottom) = (64.0, 16.0, 36.0, 48.0);
+    let mut img = RgbImage::from_pixel(w, h, Rgb([24, 28, 34]));
+    let finite = series.iter().flat_map(|s| s.points.iter()).filter(|(x, y)| x.is_finite() && y.is_finite());
+    let (x_max, y_max) = finite.fold((0.0f64, 0.0f64), |(a, b), (x, y)| (a.max(*x), b.max(*y)));
+    let (x_step, y_step) = (tick_step(x_max), tick_step(y_max));
+    let (x_top, y_top) = ((x_max / x_step).ceil().max(1.0) * x_step, (y_max / y_step).ceil().max(1.0) * y_step);
+    let (pw, ph) = (w as f64 - left - right, h as f64 - top - bottom);
+    let at = |x: f64, y: f64| (left + pw * x / x_top, top + ph * (1.0 - y / y_top));
+    let grid = [60, 66, 76];
+    let label = [200, 200, 200];
+    for i in 0..=((y_top / y_step).round() as usize) {
+        let y = i as f64 * y_step;
+        draw_line(&mut img, at(0.0, y), at(x_top, y), grid);
+        if let Some(l) = lettering {
+            let text = format!("{y:.1}");
+            let (px, py) = at(0.0, y);
+            l.draw(&mut img, &text, (px as f32 - 8.0 - l.width(&text, 12.0), py as f32 - 7.0), 12.0, label);
+        }
+    }
+    for i in 0..=((x_top / x_step).round() as usize) {
+        let x = i as f64 * x_step;
+        draw_line(&mut img, at(x, 0.0), at(x, y_top), grid);
+        if let Some(l) = lettering {
+            let text = format!("{x:.0}");
+            let (px, py) = at(x, 0.0);
+            l.draw(&mut img, &text, (px as f32 - l.width(&text, 12.0) / 2.0, py as f32 + 6.0), 12.0, label);
+        }
+    }
+    draw_line(&mut img, at(0.0, 0.0), at(x_top, 0.0), label);
+    draw_line(&mut img, at(0.0, 0.0), at(0.0, y_top), label);
+    for s in series {
+        for w in s.points.windows(2) {
+            if w.iter().all(|(x, y)| x.is_finite() && y.is_finite()) {
+                draw_line(&mut img, at(w[0].0, w[0].1), at(w[1].0, w[1].1), s.colour);
+                draw_line(
+                    &mut img,
+                    at(w[0].0, w[0].1 + 0.5 * y_top / ph),
+                    at(w[1].0, w[1].1 + 0.5 * y_top / ph),
+                    s.colour,
+                );
+            }
+        }
+    }
+    if let Some(l) = lettering {
+        l.draw(&mut img, title, (left as f32, 8.0), 16.0, [255, 255, 255]);
+        l.draw(
+            &mut img,
+            x_label,
+            ((left + pw / 2.0) as f32 - l.width(x_label, 13.0) / 2.0, h as f32 - 20.0),
+            13.0,
+            label,
+        );
+        l.draw(&mut img, y_label, (left as f32 + 6.0, top as f32 + 4.0), 13.0, label);
+        let mut y = top as f32 + 8.0;
+        let x = (left + pw) as f32 - 10.0 - series.iter().map(|s| l.width(s.name, 13.0)).fold(0.0, f32::max) - 26.0;
+        for s in series {
+            for dy in [-1.0, 0.0, 1.0] {
+                draw_line(
+                    &mut img,
+                    (x as f64, (y + 8.0) as f64 + dy),
+                    (x as f64 + 18.0, (y + 8.0) as f64 + dy),
+                    s.colour,
+                );
+            }
+            l.draw(&mut img, s.name, (x + 24.0, y), 13.0, [235, 235, 235]);
+            y += 18.0;
+        }
+    }
+    img
+}

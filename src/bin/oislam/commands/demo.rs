@@ -6,7 +6,7 @@ use super::slam::run_slam;
 use anyhow::{Context, Result};
 use oislam::eval::lettering::Lettering;
 use oislam::eval::metrics::evaluate_laps;
-use oislam::eval::pictures::{Overlay, Shape, save_png};
+use oislam::eval::pictures::{Overlay, Series, Shape, line_plot, save_png};
 use oislam::overhead::RegistrationKind;
 use oislam::sim::{resolve_trajectory, resolve_world};
 use oislam::slam::driver::{Link, SlamConfig};
@@ -78,6 +78,35 @@ pub fn demo(out: &Path, long: bool, seed: u64, registration: RegistrationKind) -
         overlay.layer("proposed", [255, 220, 0], Shape::Track(points(&kp)));
         save_png(&overlay.to_image(lettering.as_ref()), &dir.join("overlay.png"))?;
         std::fs::write(dir.join("overlay.svg"), overlay.to_svg()?)?;
+        // The error against time, in the map frame, at the keyframes.
+        let start = kp.stamps.first().copied().unwrap_or(0.0);
+        let error = |t: &oislam::eval::metrics::Trajectory| -> Vec<(f64, f64)> {
+            let truth = &proposed.truth;
+            t.stamps
+                .iter()
+                .zip(&t.poses)
+                .filter_map(|(s, p)| truth.at(*s).map(|g| (s - start, p.translation().distance(g.translation()))))
+                .collect()
+        };
+        // Dead reckoning from the same fix: its track moved onto the baseline's first keyframe.
+        let mut dead_reckoning = baseline.dead_reckoning_at_keyframes();
+        if let (Some(first), Some(fix)) = (dead_reckoning.poses.first().copied(), kb.poses.first()) {
+            let onto = fix.compose(&first.inverse());
+            dead_reckoning.poses.iter_mut().for_each(|p| *p = onto.compose(p));
+        }
+        let series = [
+            Series { name: "dead reckoning", colour: [170, 170, 170], points: error(&dead_reckoning) },
+            Series { name: "baseline (sonar SLAM)", colour: [255, 60, 60], points: error(&kb) },
+            Series { name: "proposed (with overhead-image factors)", colour: [255, 220, 0], points: error(&kp) },
+        ];
+        let plot = line_plot(
+            &format!("{trajectory}: position error in the map frame, at each keyframe"),
+            "seconds from the first keyframe",
+            "error, m",
+            &series,
+            lettering.as_ref(),
+        );
+        save_png(&plot, &dir.join("error.png"))?;
         let laps = resolve_trajectory(trajectory, &world, seed)?.loops as usize;
         if laps > 1 {
             let per = |run: &OfflineRun| evaluate_laps(&run.keyframe_trajectory(), &run.truth, laps);
@@ -96,6 +125,33 @@ pub fn demo(out: &Path, long: bool, seed: u64, registration: RegistrationKind) -
                 );
             }
             std::fs::write(dir.join("laps.csv"), &csv)?;
+            let lap = |v: &[oislam::eval::metrics::LapMetrics], map: bool| -> Vec<(f64, f64)> {
+                v.iter()
+                    .map(|m| ((m.lap + 1) as f64, if map { m.map_position_mae_m } else { m.position_mae_m }))
+                    .collect()
+            };
+            let series = [
+                Series { name: "baseline, map frame", colour: [255, 60, 60], points: lap(&lb, true) },
+                Series { name: "proposed, map frame", colour: [255, 220, 0], points: lap(&lp, true) },
+                Series {
+                    name: "baseline, relative to the first keyframe",
+                    colour: [255, 150, 150],
+                    points: lap(&lb, false),
+                },
+                Series {
+                    name: "proposed, relative to the first keyframe",
+                    colour: [255, 240, 150],
+                    points: lap(&lp, false),
+                },
+            ];
+            let plot = line_plot(
+                &format!("{trajectory}: position MAE lap by lap"),
+                "lap",
+                "MAE, m",
+                &series,
+                lettering.as_ref(),
+            );
+            save_png(&plot, &dir.join("laps.png"))?;
             lap_tables.push((trajectory.to_string(), csv));
         }
         rows.push((trajectory.to_string(), reports.into_iter().map(|(_, r)| r).collect::<Vec<_>>()));
@@ -134,7 +190,7 @@ pub fn demo(out: &Path, long: bool, seed: u64, registration: RegistrationKind) -
         "in each mission folder: \
          proposed.tum, baseline.tum, ground_truth.tum, overlay.png (green truth, yellow proposed, red baseline, \
          cyan sonar map, magenta overhead-image factors from the measured pose to the estimate, orange loop closures, \
-         white bar 10 m; the same as overlay.svg) under {}",
+         white bar 10 m; the same as overlay.svg), error.png (the map-frame error against time) under {}",
         out.display()
     );
     Ok(())
