@@ -236,11 +236,13 @@ fn ardusub_sitl_flies_the_route_on_oislam() {
 /// paper's fix.
 ///
 /// Not in CI yet (`cargo test --release --test sitl -- --ignored`): it passed in 2 of 4 runs.
-/// In the other two the localisation was accepted at 173 s about 2 m and 2 deg off, and the
-/// estimate stayed there for the rest of the run, 61.5 % and 66.7 % of the estimates within their
-/// 3 sigma: a confident wrong estimate, which the bar rightly refuses (docs/results.md).
+/// In the others the localisation was right, but where no registration gave a factor the
+/// heading drifted 3-6.5 deg with SITL's magnetometer (whose bias only the anchor and the
+/// factors had calibrated, no fix's heading), the estimate 2-5.6 m, 59-67 % of the estimates
+/// within their 3 sigma: a confident wrong estimate, which the bar rightly refuses
+/// (docs/results.md, "ArduSub SITL").
 #[test]
-#[ignore = "passes 2 of 4: the accepted pose is sometimes 2 m off and held there (docs/results.md)"]
+#[ignore = "passes 2 of 4: the compass-only heading drifts where no factor comes (docs/results.md)"]
 fn without_a_good_fix_the_vehicle_waits_until_localised_then_flies_the_route() {
     let Some(sitl) = sitl_binary() else { return };
     let r = closed_loop(&sitl, "loose-fix", "", true, 360, Estimates::Oislam, Start::Loose { off_m: 10.0 });
