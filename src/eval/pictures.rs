@@ -405,6 +405,13 @@ pub fn line_plot(
         l.draw(&mut img, y_label, (left as f32 + 6.0, top as f32 + 4.0), 13.0, label);
         let mut y = top as f32 + 8.0;
         let x = (left + pw) as f32 - 10.0 - series.iter().map(|s| l.width(s.name, 13.0)).fold(0.0, f32::max) - 26.0;
+        // The legend on a panel of the background's colour, over the lines it may cross.
+        let panel_h = 18.0 * series.len() as f32 + 6.0;
+        for py in (y - 4.0) as u32..((y + panel_h) as u32).min(h) {
+            for px in (x - 6.0).max(0.0) as u32..((left + pw) as u32 - 4).min(w) {
+                img.put_pixel(px, py, Rgb([24, 28, 34]));
+            }
+        }
         for s in series {
             for dy in [-1.0, 0.0, 1.0] {
                 draw_line(
