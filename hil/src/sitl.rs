@@ -18,7 +18,7 @@ use mavlink::dialects::ardupilotmega as mav;
 use oislam::autopilot::intake::MavlinkFramer;
 use oislam::autopilot::{MavlinkEncoder, TelemetrySample};
 use oislam::companion::session::set_origin;
-use oislam::geometry::{Point2, Pose2};
+use oislam::geometry::{Point2, Pose2, wrap_angle};
 use oislam::sim::mission::{MissionConfig, SIM_EPOCH_UNIX_NS};
 use oislam::sim::sensors::Sensors;
 use oislam::sim::vehicle::{Vehicle, VehicleLimits, VehicleState};
@@ -220,10 +220,7 @@ impl Sticks {
 pub fn hand_sticks(v: &VehicleState, route: &[Point2], station: f64, trajectory: &Trajectory) -> (Sticks, f64) {
     let (here, _) = station_near(v.pose.translation(), route, Some((station, 10.0)));
     let ahead = point_at(route, here + 4.0) - v.pose.translation();
-    let turn = {
-        let d = ahead.y.atan2(ahead.x) - v.pose.yaw;
-        d.sin().atan2(d.cos())
-    };
+    let turn = wrap_angle(ahead.y.atan2(ahead.x) - v.pose.yaw);
     let speed = trajectory.speed_mps * turn.cos().max(0.0);
     let forward = (350.0 * speed / 0.5 + 800.0 * (speed - v.surge)).clamp(0.0, 700.0);
     let yaw = (1200.0 * turn).clamp(-500.0, 500.0);
@@ -543,7 +540,10 @@ pub fn follow(
             }
             report.pings_sent += sonar.turn(t, &s, sonar_endpoints, SonarFaults::default())?.pings_sent as u64;
         }
-        if let (Some(v), true, None) = (state, report.by_hand_s.is_some(), report.armed_s)
+        // By hand: armed in ALT_HOLD, not yet in GUIDED.
+        if let Some(v) = state
+            && report.by_hand_s.is_some()
+            && report.armed_s.is_none()
             && t >= next_target
         {
             next_target = t + 0.1;

@@ -27,36 +27,34 @@ impl Lettering {
         })
     }
 
-    /// The width of `text` at `px` pixels a line, pixels.
-    pub fn width(&self, text: &str, px: f32) -> f32 {
+    /// Each glyph of `text` at `px` pixels a line with its pen position from the start, kerned,
+    /// and the width of the whole.
+    fn layout(&self, text: &str, px: f32) -> (Vec<(ab_glyph::GlyphId, f32)>, f32) {
         let font = self.font.as_scaled(PxScale::from(px));
-        let mut previous = None;
-        let mut x = 0.0;
-        for c in text.chars() {
-            let id = font.glyph_id(c);
-            if let Some(p) = previous {
-                x += font.kern(p, id);
-            }
-            x += font.h_advance(id);
-            previous = Some(id);
-        }
-        x
-    }
-
-    /// Writes `text` with its top-left corner at `(x, y)`, `px` pixels a line, blended over the
-    /// picture by each pixel's coverage.
-    pub fn draw(&self, img: &mut RgbImage, text: &str, (x, y): (f32, f32), px: f32, colour: [u8; 3]) {
-        let font = self.font.as_scaled(PxScale::from(px));
-        let baseline = y + font.ascent();
-        let (mut pen, mut previous) = (x, None);
+        let (mut pen, mut previous, mut glyphs) = (0.0, None, Vec::new());
         for c in text.chars() {
             let id = font.glyph_id(c);
             if let Some(p) = previous {
                 pen += font.kern(p, id);
             }
-            let glyph = id.with_scale_and_position(PxScale::from(px), point(pen, baseline));
+            glyphs.push((id, pen));
             pen += font.h_advance(id);
             previous = Some(id);
+        }
+        (glyphs, pen)
+    }
+
+    /// The width of `text` at `px` pixels a line, pixels.
+    pub fn width(&self, text: &str, px: f32) -> f32 {
+        self.layout(text, px).1
+    }
+
+    /// Writes `text` with its top-left corner at `(x, y)`, `px` pixels a line, blended over the
+    /// picture by each pixel's coverage.
+    pub fn draw(&self, img: &mut RgbImage, text: &str, (x, y): (f32, f32), px: f32, colour: [u8; 3]) {
+        let baseline = y + self.font.as_scaled(PxScale::from(px)).ascent();
+        for (id, pen) in self.layout(text, px).0 {
+            let glyph = id.with_scale_and_position(PxScale::from(px), point(x + pen, baseline));
             let Some(outlined) = self.font.outline_glyph(glyph) else { continue };
             let bounds = outlined.px_bounds();
             outlined.draw(|gx, gy, coverage| {

@@ -125,7 +125,7 @@ pub fn record_info(recording: &Path, json: bool) -> Result<()> {
     let mut reader = RecordReader::open(recording)?;
     let meta = reader.metadata()?.clone();
     if json {
-        println!("{}", serde_json::Value::Object(meta.clone()));
+        println!("{}", serde_json::to_string(&meta)?);
     }
     println!("{}", recording.display());
     println!("  source  {}", recording_source(&meta));
