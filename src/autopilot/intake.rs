@@ -1,6 +1,7 @@
 //! MAVLink intake: push bytes, pull decoded messages (framing separate from transports), and
 //! the conversion of ArduSub's messages back into samples. Resynchronises after garbage; a
 //! frame whose checksum fails costs one byte, not the stream.
+#![warn(missing_docs)]
 
 use super::samples::{AttitudeSample, DvlSample, ImuSample, PressureSample, RawImuSample, TelemetrySample};
 use mavlink::dialects::ardupilotmega::MavMessage;
@@ -26,14 +27,17 @@ pub struct MavlinkFramer {
     buf: Vec<u8>,
     /// Bytes dropped while searching for frames (garbage, bad checksums, unknown messages).
     pub skipped_bytes: u64,
+    /// Frames decoded so far.
     pub frames: u64,
 }
 
 impl MavlinkFramer {
+    /// A framer with nothing buffered.
     pub fn new() -> Self {
         Self::default()
     }
 
+    /// Appends received bytes; [`MavlinkFramer::next_frame`] pulls what they complete.
     pub fn push(&mut self, bytes: &[u8]) {
         // Never hold more than a few frames of what earlier pushes left unread (the bytes just
         // pushed are all kept: a capture read in large chunks is whole frames).

@@ -5,6 +5,7 @@
 //! SITL, serial for a Pixhawk on USB) is one function of the same shape over `LinkIo`. A lost
 //! link is reopened with a growing back-off (0.5 s to 5 s), never in a spin; the task stops
 //! when the shutdown signal turns.
+#![warn(missing_docs)]
 
 use super::io::{Backoff, Input};
 use crate::clock::MonotonicClock;
@@ -25,15 +26,20 @@ pub enum Endpoint {
     UdpIn(NetAddress),
     /// Send datagrams to this address (and read the answers).
     UdpOut(NetAddress),
+    /// Listen for one TCP connection at a time (a ground station or SITL connecting in).
     TcpIn(NetAddress),
+    /// Connect to this TCP address (ArduSub SITL's `tcp:5760`, mavlink-router).
     TcpOut(NetAddress),
+    /// A serial port (the Pixhawk's USB or TELEM port).
     Serial(SerialDevice),
 }
 
 /// A host (name or address, as written) and a port.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct NetAddress {
+    /// Host name or address, as written in the configuration.
     pub host: String,
+    /// Port number.
     pub port: u16,
 }
 
@@ -43,18 +49,34 @@ impl std::fmt::Display for NetAddress {
     }
 }
 
+/// A serial port and its baud rate (`serial:/dev/ttyACM0:115200`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SerialDevice {
+    /// The device path.
     pub device: String,
+    /// Baud rate.
     pub baud: u32,
 }
 
+/// Why a link session ended; the task logs it and opens the link again.
 #[derive(Debug, Error)]
 pub enum LinkError {
+    /// A socket failed to bind, connect, read or write.
     #[error("{endpoint}: {source}")]
-    Io { endpoint: String, source: std::io::Error },
+    Io {
+        /// The endpoint as written.
+        endpoint: String,
+        /// What the operating system said.
+        source: std::io::Error,
+    },
+    /// The serial port could not be opened or configured.
     #[error("{endpoint}: {message}")]
-    Serial { endpoint: String, message: String },
+    Serial {
+        /// The endpoint as written.
+        endpoint: String,
+        /// What the serial port library said.
+        message: String,
+    },
 }
 
 impl Endpoint {
@@ -135,6 +157,8 @@ pub struct AutopilotLink {
 }
 
 impl AutopilotLink {
+    /// A link to `endpoint` that stamps received bytes with `clock`, hands them to the core on
+    /// `to_core`, writes what comes on `from_core`, and stops when `shutdown` turns true.
     pub fn new(
         endpoint: Endpoint,
         clock: MonotonicClock,

@@ -2,6 +2,7 @@
 //! pass its health on, connects to the data port (TCP 52100), sends the configured SimpleFire
 //! and re-sends it as the keep-alive the device expects, passes every received byte on, and
 //! reconnects when the sonar falls silent or the connection drops.
+#![warn(missing_docs)]
 
 use super::config::SonarConfig;
 use super::io::{Backoff, Input};

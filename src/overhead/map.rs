@@ -5,6 +5,7 @@
 //!
 //! Pixels map to NED metres from the map's georeference through one affine transform (the
 //! world file's six terms, rotation included, turned from UTM into the local tangent plane).
+#![warn(missing_docs)]
 
 use super::georef::{Georeference, utm_zone};
 use super::grid::{ImageGrid, MaskClass};
@@ -16,14 +17,34 @@ use std::io::BufReader;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
+/// Why a map could not be loaded; each names the file.
 #[derive(Debug, Error)]
 pub enum MapError {
+    /// The file could not be read.
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the operating system said.
+        source: std::io::Error,
+    },
+    /// The file was read but says something that cannot be used (a bad world file, a map
+    /// file's field, a mask with no structure).
     #[error("{path}: {message}")]
-    Invalid { path: PathBuf, message: String },
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, in words.
+        message: String,
+    },
+    /// The image does not decode.
     #[error("{path}: not a readable PNG: {message}")]
-    Png { path: PathBuf, message: String },
+    Png {
+        /// The file.
+        path: PathBuf,
+        /// What the decoder said.
+        message: String,
+    },
 }
 
 fn invalid(path: &Path, message: impl Into<String>) -> MapError {
@@ -34,8 +55,11 @@ fn invalid(path: &Path, message: impl Into<String>) -> MapError {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MaskColours {
+    /// Open water (default blue).
     pub water: String,
+    /// Static structure: piers, quays, pilings (default white).
     pub structure: String,
+    /// Vessels, which the map keeps apart because they move (default red).
     pub vessel: String,
 }
 
@@ -335,6 +359,7 @@ fn read_world_file(png: &Path, georef: &Georeference) -> Result<PixelTransform, 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MapConfig {
+    /// The map's origin and projection (`[georef]`): the NED frame everything is in.
     pub georef: Georeference,
     /// The georeferenced overhead image (PNG with a world file, or a GeoTIFF), for pictures and
     /// the network.
@@ -346,6 +371,7 @@ pub struct MapConfig {
     /// Or the structures as vector outlines, rasterised into the mask (`[outlines]`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outlines: Option<OutlineSource>,
+    /// The mask's class colours (`[colours]`).
     #[serde(default)]
     pub colours: MaskColours,
     /// How the image was taken, to remove relief displacement from its mask (`[relief]`).
@@ -356,14 +382,17 @@ pub struct MapConfig {
     /// heading out to take the compass's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub initial_north_m: Option<f64>,
+    /// East of the start, metres from the georeference (with `initial_north_m`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub initial_east_m: Option<f64>,
+    /// Heading at the start, degrees clockwise from true north; none: the compass's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub initial_heading_deg: Option<f64>,
     /// How well the initial fix is known (1 sigma): any size; beyond
     /// `[slam.localisation] trust_fix_*` the sonar localises within it first.
     #[serde(default = "one")]
     pub initial_sigma_m: f64,
+    /// How well the initial heading is known (1 sigma), degrees.
     #[serde(default = "one")]
     pub initial_sigma_deg: f64,
 }
@@ -380,6 +409,7 @@ fn tenth() -> f64 {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OutlineSource {
+    /// The GeoJSON file.
     pub file: String,
     /// Metres per pixel of the rasterised mask.
     #[serde(default = "tenth")]
@@ -405,6 +435,8 @@ impl MapConfig {
         Ok(c)
     }
 
+    /// Makes the relative paths of the image, the mask and the outlines relative to `base`
+    /// (the directory of the file they were written in).
     pub fn resolve_paths(&mut self, base: &Path) {
         let outlines = self.outlines.as_mut().map(|o| &mut o.file);
         for p in [self.overhead_image.as_mut(), self.overhead_mask.as_mut(), outlines].into_iter().flatten() {

@@ -10,6 +10,7 @@
 //! that the caller can tell a clear answer from a repetitive marina's several equal ones.
 //!
 //! Pure and deterministic: the same map, points and window give the same hypotheses.
+#![warn(missing_docs)]
 
 use super::grid::MaskClass;
 use super::mask::OverheadMap;
@@ -17,6 +18,7 @@ use crate::geometry::{Mat3, Point2, Pose2, Tangent, wrap_angle};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// The global matcher's settings (`[slam.localisation.matcher]`).
 #[serde(deny_unknown_fields, default)]
 pub struct MatcherConfig {
     /// Cell size of the score grid, metres.
@@ -36,7 +38,9 @@ pub struct MatcherConfig {
     /// How many distinct hypotheses to return at most, and what makes two distinct: farther
     /// apart than this, or turned by more than this.
     pub hypotheses: usize,
+    /// Distinct when the positions are farther apart than this, metres.
     pub distinct_m: f64,
+    /// Distinct when the headings differ by more than this, degrees.
     pub distinct_deg: f64,
 }
 
@@ -59,8 +63,11 @@ impl Default for MatcherConfig {
 /// the whole map when None; headings within `half_angle_rad` of `centre`'s yaw, or all of them.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SearchWindow {
+    /// The window's centre: a prior pose of the submap's frame in the map frame.
     pub centre: Pose2,
+    /// Half the window's size (north, east), metres; None: the whole map.
     pub half_extent_m: Option<[f64; 2]>,
+    /// Half the window's heading range, rad; None: every heading.
     pub half_angle_rad: Option<f64>,
 }
 
@@ -75,8 +82,12 @@ impl SearchWindow {
 /// and a covariance from the score's fall-off around it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Hypothesis {
+    /// The submap frame's pose in the map frame.
     pub pose: Pose2,
+    /// The mean likelihood of the submap's points at that pose, 0 to 1.
     pub score: f64,
+    /// The score-weighted spread of the poses around it (north, east, yaw), plus the grid's
+    /// quantisation.
     pub covariance: Mat3,
 }
 
@@ -130,7 +141,9 @@ const BUCKET: i64 = 16;
 /// A sonar view of the submap: the sonar's pose in the submap's frame and its field of view.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct View {
+    /// The sonar's pose in the submap's frame.
     pub sonar: Pose2,
+    /// What the sonar covers from there (aperture and range).
     pub fan: crate::sonar::Fan,
 }
 
@@ -150,6 +163,7 @@ struct Candidate {
 }
 
 impl CorrelativeMatcher {
+    /// Builds the score grid of `map`'s static structure and its max-pooled pyramid.
     pub fn new(map: &OverheadMap, config: MatcherConfig) -> Self {
         let r = config.resolution_m.max(0.05);
         let corners = map.corners();
@@ -272,6 +286,7 @@ impl CorrelativeMatcher {
         Some(seen as f64 / predicted.len() as f64)
     }
 
+    /// The settings it was built with.
     pub fn config(&self) -> &MatcherConfig {
         &self.config
     }

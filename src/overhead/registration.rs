@@ -2,6 +2,7 @@
 //! correction of the carving pose (with its information) out. Both implementations end in the
 //! same alignment to the candidate's structure outlines: the direct registration aligns the
 //! sonar's CFAR points, the paper's network (`network.rs`) the outlines of its synthetic image.
+#![warn(missing_docs)]
 
 use super::candidate::CandidateImage;
 use crate::clock::{StageClock, timed};
@@ -18,11 +19,15 @@ pub type Rejection = &'static str;
 /// carving pose), so that the sonar's map pose is `carving pose ∘ correction`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Registration {
+    /// The sonar's pose in the candidate's frame.
     pub correction: Pose2,
     /// Information of `correction` (tangent x, y, yaw; right perturbation).
     pub information: Mat3,
+    /// Share of the aligned points within `overlap_distance_m` of the map's outline.
     pub overlap: f64,
+    /// Points aligned (the sonar's, or the synthetic image's outline).
     pub source_points: usize,
+    /// Points of the map's outline in the candidate.
     pub target_points: usize,
     /// The registration that found it (`OverheadRegistration::name`).
     pub by: &'static str,
@@ -33,7 +38,10 @@ pub type StageSeconds = Vec<(&'static str, f64)>;
 
 /// The seam: registers a candidate image (which carries the keyframe's CFAR points).
 pub trait OverheadRegistration: Send + Sync {
+    /// The name the configuration and the reports use (`direct`, `network`, `hybrid`).
     fn name(&self) -> &'static str;
+    /// Registers `candidate`: the correction, or why there is none, and the seconds each stage
+    /// took by `clock` (which only times; the answer never depends on it).
     fn register(
         &self,
         candidate: &CandidateImage,
@@ -42,12 +50,15 @@ pub trait OverheadRegistration: Send + Sync {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// How a registration aligns to the map's outlines and which answers it gates out
+/// (`[slam.overhead.alignment]`).
 #[serde(deny_unknown_fields, default)]
 pub struct AlignmentConfig {
     /// Voxel of the outline points, metres.
     pub voxel_size_m: f64,
     /// Points the aligned source needs (the sonar's, or the synthetic image's outline).
     pub min_source_points: usize,
+    /// Outline points the map needs within the candidate.
     pub min_target_points: usize,
     /// Search window of the initial guess around the carving pose. Wider windows were tried
     /// (three sigmas of the marginal): in a marina they find the wrong slip more often than
@@ -57,6 +68,7 @@ pub struct AlignmentConfig {
     /// scoring at least this share of the best makes the match ambiguous: piers, fingers and
     /// pilings repeat every few metres.
     pub ambiguity_ratio: f64,
+    /// The point-to-point ICP that refines the search's best guess.
     pub icp: IcpConfig,
     /// Overlap: share of source points with a target point within `overlap_distance_m`.
     pub overlap_distance_m: f64,
@@ -64,6 +76,7 @@ pub struct AlignmentConfig {
     pub min_overlap: f64,
     /// Largest correction accepted: beyond it the map is not where the estimate says.
     pub max_correction_m: f64,
+    /// Largest turn accepted, degrees.
     pub max_correction_deg: f64,
 }
 
@@ -100,10 +113,12 @@ pub struct OutlineAlignment {
 }
 
 impl OutlineAlignment {
+    /// An alignment with these settings.
     pub fn new(config: AlignmentConfig) -> Self {
         Self { icp: Icp::new(config.icp), config }
     }
 
+    /// The settings it was built with.
     pub fn config(&self) -> &AlignmentConfig {
         &self.config
     }
@@ -191,6 +206,7 @@ pub struct DirectRegistration {
 }
 
 impl DirectRegistration {
+    /// A direct registration; `vessel_check` lets the image's vessels veto a factor.
     pub fn new(config: AlignmentConfig, vessel_check: bool) -> Self {
         Self { alignment: OutlineAlignment::new(config), vessel_check }
     }
@@ -249,7 +265,9 @@ impl OverheadRegistration for DirectRegistration {
 /// which registers where the direct one cannot (too few points for it, or returns from boats
 /// and pilings that the mask does not hold).
 pub struct Fallback {
+    /// Tried first; its answer stands when it gives one.
     pub first: Box<dyn OverheadRegistration>,
+    /// Tried where the first gives no factor.
     pub then: Box<dyn OverheadRegistration>,
 }
 

@@ -1,5 +1,6 @@
 //! What the M750d does with a fire request: its bearing table, its range resolution, its
 //! apertures. Facts and inferences from `shared/reference/oculus_protocol.md` sections 5-6.
+#![warn(missing_docs)]
 
 use super::protocol::FireConfig;
 
@@ -39,11 +40,15 @@ pub fn range_resolution(range_m: f64, speed_of_sound: f64, master_mode: u8) -> (
 /// The imaging geometry of one frequency mode of the sonar.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SonarDevice {
+    /// Carrier frequency, Hz.
     pub frequency_hz: f64,
+    /// Half the horizontal aperture, degrees (the outer beams' bearing).
     pub half_aperture_deg: f64,
+    /// The vertical (elevation) aperture, degrees.
     pub vertical_aperture_deg: f64,
     /// -3 dB azimuth beam width.
     pub beam_width_deg: f64,
+    /// The longest range the mode images, metres.
     pub max_range_m: f64,
 }
 

@@ -1,16 +1,30 @@
 //! Push-bytes / pull-frames framing of the Oculus TCP stream: 16-byte header with magic
 //! 0x4F53, then `payloadSize` bytes. Resynchronises on the magic after garbage, bounds the
 //! payload size, and never treats "need more bytes" as an error.
+#![warn(missing_docs)]
 
 use super::protocol::{FIRE_V1_LEN, HEADER_LEN, MAX_PAYLOAD, MessageHeader, OCULUS_ID, msg_id};
 use thiserror::Error;
 
+/// What the framer skipped on its way to the next message; the stream goes on after it.
 #[derive(Debug, Error, Clone, PartialEq, Eq)]
 pub enum FramingError {
+    /// Bytes that did not start with the Oculus magic.
     #[error("skipped {skipped} bytes of garbage at stream offset {offset} before the next 0x4f53 header")]
-    Garbage { offset: u64, skipped: usize },
+    Garbage {
+        /// Stream offset of the first byte skipped.
+        offset: u64,
+        /// How many bytes.
+        skipped: usize,
+    },
+    /// A header whose payload is larger than any Oculus message.
     #[error("header at stream offset {offset} declares a {size}-byte payload (limit {MAX_PAYLOAD}); skipped it")]
-    Oversized { offset: u64, size: u32 },
+    Oversized {
+        /// Stream offset of the header.
+        offset: u64,
+        /// The payload size it declared.
+        size: u32,
+    },
 }
 
 /// Splits a byte stream into whole Oculus messages.
@@ -24,10 +38,12 @@ pub struct Framer {
 const MAGIC: [u8; 2] = OCULUS_ID.to_le_bytes();
 
 impl Framer {
+    /// A framer with nothing buffered.
     pub fn new() -> Self {
         Self::default()
     }
 
+    /// Appends received bytes; the next pull returns the messages they complete.
     pub fn push(&mut self, bytes: &[u8]) {
         self.buf.extend_from_slice(bytes);
     }

@@ -1,11 +1,14 @@
 //! The polar sonar image the algorithms consume, independent of the wire layout.
+#![warn(missing_docs)]
 
 use super::protocol::SimplePing;
 
 /// One ping as intensities over (range row, beam).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PolarImage {
+    /// Range rows.
     pub n_ranges: usize,
+    /// Beams.
     pub n_beams: usize,
     /// Metres per range row; row `r` is centred at `(r + 0.5) * range_resolution`.
     pub range_resolution: f64,
@@ -19,8 +22,11 @@ pub struct PolarImage {
 /// last bearing (radians, port negative) and the range.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Fan {
+    /// The port-most bearing, rad.
     pub min_bearing: f64,
+    /// The starboard-most bearing, rad.
     pub max_bearing: f64,
+    /// The range, metres.
     pub range_m: f64,
 }
 
@@ -69,10 +75,12 @@ impl PolarImage {
             && self.range_resolution > 0.0
     }
 
+    /// The range of row `row`'s centre, metres.
     pub fn range_of_row(&self, row: usize) -> f64 {
         (row as f64 + 0.5) * self.range_resolution
     }
 
+    /// The far edge of the last row, metres.
     pub fn max_range(&self) -> f64 {
         self.n_ranges as f64 * self.range_resolution
     }

@@ -1,5 +1,6 @@
 //! The Oculus M750d imaging sonar: wire protocol, framing, the device's beam and range
 //! geometry, and the polar image the algorithms work on.
+#![warn(missing_docs)]
 
 mod device;
 mod framing;

@@ -3,16 +3,23 @@
 //! simulator, so that every producer and consumer agrees byte for byte.
 //!
 //! Layouts follow `shared/reference/oculus_protocol.md`; offsets are written once, here.
+#![warn(missing_docs)]
 
 use thiserror::Error;
 
 /// Magic at the start of every message: the bytes `53 4F` ("SO") on the wire.
 pub const OCULUS_ID: u16 = 0x4F53;
+/// Bytes of the header that starts every message.
 pub const HEADER_LEN: usize = 16;
+/// Bytes of a status datagram, header included.
 pub const STATUS_LEN: usize = 142;
+/// Bytes of a v1 simple fire message, header included.
 pub const FIRE_V1_LEN: usize = 53;
+/// Bytes of a v2 simple fire message, header included.
 pub const FIRE_V2_LEN: usize = 89;
+/// Bytes of a v1 ping's fixed part (header, fire echo, ping fields), before the bearings.
 pub const PING_V1_FIXED_LEN: usize = 122;
+/// Bytes of a v2 ping's fixed part, before the bearings.
 pub const PING_V2_FIXED_LEN: usize = 202;
 /// Where real sonars put the image (the bytes between the bearings and here are filler).
 pub const IMAGE_OFFSET: u32 = 2048;
@@ -22,34 +29,67 @@ pub const MAX_PAYLOAD: u32 = 16 << 20;
 /// The M750d's part number.
 pub const PART_M750D: u16 = 1032;
 
+/// The header's `msgId` values.
 pub mod msg_id {
+    /// Simple fire: the client asks for pings (range, gain, mode).
     pub const SIMPLE_FIRE: u16 = 0x15;
+    /// The full ping result, not documented for third parties.
     pub const PING_RESULT: u16 = 0x22;
+    /// Simple ping result: one image.
     pub const SIMPLE_PING_RESULT: u16 = 0x23;
+    /// User configuration (IP address, mask, DHCP).
     pub const USER_CONFIG: u16 = 0x55;
+    /// ASCII log text from the sonar.
     pub const LOGS: u16 = 0x80;
+    /// Header only, sent in standby.
     pub const DUMMY: u16 = 0xFF;
 }
 
+/// The simple fire's `flags` bits.
 pub mod flags {
+    /// `range` is metres, not percent of the maximum.
     pub const RANGE_IN_METRES: u8 = 0x01;
+    /// 16-bit samples instead of 8-bit.
     pub const DATA_16BIT: u8 = 0x02;
+    /// A gain word starts each range row.
     pub const SEND_GAIN: u8 = 0x04;
+    /// Answer with simple ping results.
     pub const SIMPLE_RETURN: u8 = 0x08;
+    /// The sonar adjusts the gain itself.
     pub const GAIN_ASSIST: u8 = 0x10;
+    /// 512 beams instead of 256.
     pub const BEAMS_512: u8 = 0x40;
     /// v2 extFlags bit for 32-bit data.
     pub const EXT_DATA_32BIT: u32 = 0x200;
 }
 
+/// Why a whole message does not decode.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum DecodeError {
+    /// Shorter than its fields need.
     #[error("message is {got} bytes, {what} needs {need}")]
-    Truncated { what: &'static str, need: usize, got: usize },
+    Truncated {
+        /// The part being read.
+        what: &'static str,
+        /// Bytes it needs.
+        need: usize,
+        /// Bytes there are.
+        got: usize,
+    },
+    /// The first two bytes are not the Oculus magic.
     #[error("bad magic {0:#06x}, expected 0x4f53")]
     BadMagic(u16),
+    /// Not the length its header or its kind says.
     #[error("{what} is {got} bytes, expected {expected}")]
-    WrongLength { what: &'static str, expected: usize, got: usize },
+    WrongLength {
+        /// The message or part.
+        what: &'static str,
+        /// Bytes it should have.
+        expected: usize,
+        /// Bytes there are.
+        got: usize,
+    },
+    /// A ping whose fields disagree (image size, offsets, bearings).
     #[error("ping is inconsistent: {0}")]
     InconsistentPing(String),
 }
@@ -57,10 +97,15 @@ pub enum DecodeError {
 /// The 16-byte header that starts every message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct MessageHeader {
+    /// The sender's device id (the sonar's serial; 0 from clients).
     pub src_device_id: u16,
+    /// The receiver's device id.
     pub dst_device_id: u16,
+    /// What the message is ([`msg_id`]).
     pub msg_id: u16,
+    /// Layout version: 2 for the v2 fire and ping layouts.
     pub msg_version: u16,
+    /// Bytes after the header.
     pub payload_size: u32,
     /// `spare2` in older SDK headers, `partNumber` in newer ones; 0 in real pings.
     pub part_number: u16,
@@ -104,6 +149,7 @@ fn put_f64(b: &mut Vec<u8>, v: f64) {
 }
 
 impl MessageHeader {
+    /// Reads the header at the start of `buf`, checking the magic.
     pub fn decode(buf: &[u8]) -> Result<Self, DecodeError> {
         let r = Le { buf, what: "message header" };
         let magic = r.u16(0)?;
@@ -120,6 +166,7 @@ impl MessageHeader {
         })
     }
 
+    /// Appends the header's 16 bytes to `b`.
     pub fn encode(&self, b: &mut Vec<u8>) {
         put_u16(b, OCULUS_ID);
         put_u16(b, self.src_device_id);
@@ -130,6 +177,7 @@ impl MessageHeader {
         put_u16(b, self.part_number);
     }
 
+    /// Bytes of the whole message, header included.
     pub fn message_len(&self) -> usize {
         HEADER_LEN + self.payload_size as usize
     }
@@ -142,12 +190,15 @@ pub struct FireConfig {
     pub master_mode: u8,
     /// 0..=4 = 10/15/40/5/2 Hz maximum, 5 = standby.
     pub ping_rate: u8,
+    /// Maximum network speed, Mbit/s (0 or 0xFF: the link's).
     pub network_speed: u8,
     /// Gamma x 255 (127 = 0.5; 0 and 255 mean 1.0).
     pub gamma: u8,
+    /// The [`flags`] bits.
     pub flags: u8,
     /// Metres when `flags & RANGE_IN_METRES`, else percent of maximum range.
     pub range: f64,
+    /// Gain, 0 to 100 percent.
     pub gain_percent: f64,
     /// m/s; 0 = let the sonar compute it from salinity.
     pub speed_of_sound: f64,
@@ -180,7 +231,9 @@ impl Default for FireConfig {
 /// Which layout generation a fire or ping message uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Layout {
+    /// `SimpleFire` / `SimplePingResult`.
     V1,
+    /// `SimpleFire2` / `SimplePingResult2`.
     V2,
 }
 
@@ -192,6 +245,7 @@ impl Layout {
 }
 
 impl FireConfig {
+    /// The beams asked for: 512 or 256.
     pub fn beams(&self) -> u16 {
         if self.flags & flags::BEAMS_512 != 0 { 512 } else { 256 }
     }
@@ -247,12 +301,16 @@ impl FireConfig {
 /// A `SimpleFire` message (client to sonar).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimpleFire {
+    /// The message header.
     pub header: MessageHeader,
+    /// v1 or v2.
     pub layout: Layout,
+    /// What is asked for.
     pub config: FireConfig,
 }
 
 impl SimpleFire {
+    /// A fire message to the sonar `dst_device_id`, its header filled in for `layout`.
     pub fn new(config: FireConfig, layout: Layout, dst_device_id: u16) -> Self {
         let (version, len) = match layout {
             Layout::V1 => (1, FIRE_V1_LEN),
@@ -283,6 +341,7 @@ impl SimpleFire {
         Ok(Self { header, layout, config })
     }
 
+    /// The message's bytes.
     pub fn encode(&self) -> Vec<u8> {
         let mut b = Vec::with_capacity(FIRE_V2_LEN);
         self.header.encode(&mut b);
@@ -294,18 +353,29 @@ impl SimpleFire {
 /// The 142-byte status datagram broadcast on UDP 52102 about once a second.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StatusMessage {
+    /// The message header.
     pub header: MessageHeader,
+    /// The sonar's id.
     pub device_id: u32,
+    /// 1: imaging sonar.
     pub device_type: u16,
+    /// The model ([`PART_M750D`]).
     pub part_number: u16,
+    /// Status bits (see the accessors below).
     pub status: u32,
+    /// (version, date) of the two ARM programs and the FPGA bitfile.
     pub firmware: [(u32, u32); 3],
     /// IPv4 addresses as octets in wire order (network byte order).
     pub ip_addr: [u8; 4],
+    /// The network mask.
     pub ip_mask: [u8; 4],
+    /// The address of the TCP client connected now.
     pub connected_ip_addr: [u8; 4],
+    /// The MAC address, in printed order.
     pub mac_addr: [u8; 6],
+    /// Eight temperatures, deg C (the seventh is the sonar's).
     pub temperature: [f64; 8],
+    /// Pressure (units undocumented).
     pub pressure: f64,
 }
 
@@ -323,6 +393,7 @@ impl StatusMessage {
         self.status & (1 << 16) != 0
     }
 
+    /// Decodes a whole status datagram.
     pub fn decode(buf: &[u8]) -> Result<Self, DecodeError> {
         if buf.len() != STATUS_LEN {
             return Err(DecodeError::WrongLength { what: "status datagram", expected: STATUS_LEN, got: buf.len() });
@@ -350,6 +421,7 @@ impl StatusMessage {
         })
     }
 
+    /// The datagram's bytes.
     pub fn encode(&self) -> Vec<u8> {
         let mut b = Vec::with_capacity(STATUS_LEN);
         MessageHeader { payload_size: (STATUS_LEN - HEADER_LEN) as u32, ..self.header }.encode(&mut b);
@@ -376,29 +448,43 @@ impl StatusMessage {
 /// A `SimplePingResult` (v1) or `SimplePingResult2` (v2): one sonar image.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimplePing {
+    /// The message header.
     pub header: MessageHeader,
+    /// v1 or v2.
     pub layout: Layout,
     /// The fire configuration echoed by the sonar (its pingRate byte is junk on real units).
     pub fire: FireConfig,
+    /// Increments by one per ping.
     pub ping_id: u32,
+    /// Status bits, as in the status datagram.
     pub status: u32,
+    /// Carrier frequency, Hz.
     pub frequency: f64,
+    /// Water temperature, deg C.
     pub temperature: f64,
+    /// Pressure, bar.
     pub pressure: f64,
     /// v2 only, degrees.
     pub heading: f64,
+    /// The sonar's pitch, degrees.
     pub pitch: f64,
+    /// The sonar's roll, degrees.
     pub roll: f64,
+    /// The sound speed the ranges were computed with, m/s.
     pub speed_of_sound_used: f64,
     /// Seconds since sonar power-up (v1 carries a firmware-dependent u32; kept as read).
     pub ping_start_time: f64,
     /// 0 = 8-bit, 1 = 16-bit, 2 = 24-bit, 3 = 32-bit.
     pub data_size: u8,
+    /// Metres per range row.
     pub range_resolution: f64,
+    /// Range rows.
     pub n_ranges: u16,
+    /// Beams.
     pub n_beams: u16,
     /// v2 only.
     pub spare: [u32; 4],
+    /// Where the image starts, bytes from the start of the message (2048 on real sonars).
     pub image_offset: u32,
     /// Beam bearings, hundredths of a degree, negative to positive (port to starboard).
     pub bearings: Vec<i16>,
@@ -410,6 +496,7 @@ pub struct SimplePing {
 }
 
 impl SimplePing {
+    /// Bytes per sample, from `data_size`.
     pub fn sample_size(&self) -> usize {
         self.data_size as usize + 1
     }
@@ -427,6 +514,7 @@ impl SimplePing {
         row * self.n_ranges as usize
     }
 
+    /// Decodes a whole ping, checking that its sizes and offsets agree.
     pub fn decode(buf: &[u8]) -> Result<Self, DecodeError> {
         let header = MessageHeader::decode(buf)?;
         let layout = Layout::from_msg_version(header.msg_version);
@@ -603,26 +691,37 @@ impl SimplePing {
 /// Any message that can arrive on the TCP data stream (or a status datagram).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Message {
+    /// A status datagram.
     Status(Box<StatusMessage>),
+    /// A fire request (what a client sends; the emulator receives it).
     SimpleFire(SimpleFire),
+    /// One image.
     SimplePing(Box<SimplePing>),
     /// Header only: what a sonar in standby sends instead of pings.
     Dummy(MessageHeader),
     /// ASCII text from the sonar (msgId 0x80).
     Logs {
+        /// The message header.
         header: MessageHeader,
+        /// The text.
         text: String,
     },
     /// User configuration (msgId 0x55): IP, mask (wire byte order) and DHCP flag.
     UserConfig {
+        /// The message header.
         header: MessageHeader,
+        /// The address (0 asks the sonar to send its configuration).
         ip_addr: [u8; 4],
+        /// The mask.
         ip_mask: [u8; 4],
+        /// Nonzero: DHCP.
         dhcp_enable: u32,
     },
     /// Anything else (e.g. the full 0x22 ping result, not available to third parties).
     Other {
+        /// The message header.
         header: MessageHeader,
+        /// The bytes after it.
         payload: Vec<u8>,
     },
 }
