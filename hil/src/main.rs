@@ -286,15 +286,19 @@ fn run(cli: Cli) -> Result<()> {
                 // EKF3 fuses oislam's positions and velocities, so its ATTITUDE heading is not
                 // independent of what oislam sends: dead-reckoned with, it wandered 10 deg off
                 // over the route. The magnetometer (RAW_IMU, with SITL's COMPASS_DEC) is a
-                // compass EKF3 has not touched; the heading follows it (docs/results.md). The
-                // heading stays a plain factor: with the bias in the graph SITL's heading error
-                // went from +4.9 to +8.8 deg in the 100 s test. SITL's gyro drifts (SIM_DRIFT_SPEED,
+                // compass EKF3 has not touched; the heading follows it (docs/results.md). Its
+                // error is slow (2-3 deg for minutes in some runs), so it is a bias in the graph
+                // (3 deg, 300 s) that the overhead-image factors calibrate, with a white part of
+                // 1 deg: as a plain 3 deg factor per keyframe the heading averaged the bias in,
+                // ran 2.5 deg off between structures and stated 1.3 (the kept SITL runs replayed
+                // with both: docs/results.md). SITL's gyro drifts (SIM_DRIFT_SPEED,
                 // SIM_DRIFT_TIME: a ramp of 0.05 deg/s a minute, turning back after 5 minutes);
                 // measured on a whole route it ran 0.03 to 0.20 deg/s off SIM_STATE's turns, so
                 // the graph's gyro bias must be let to follow it (at the default 0.01 deg/s the
                 // heading ran 7.6 deg off while stating 0.9).
                 let text = companion_config_text(path, &world, &trajectory, mission.seed, endpoints)?
-                    + "\n[slam.noise]\nheading_sigma_deg = 3.0\nheading_bias_sigma_deg = 0.0\n"
+                    + "\n[slam.noise]\nheading_sigma_deg = 1.0\nheading_bias_sigma_deg = 3.0\n"
+                    + "heading_bias_correlation_s = 300.0\n"
                     + "gyro_bias_sigma_deg_s = 0.25\ngyro_bias_correlation_s = 300.0\n"
                     + "\n[slam.heading]\nsource = \"magnetometer\"\n";
                 std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;

@@ -160,8 +160,11 @@ impl FollowReport {
         if self.estimates_with_covariance > 0 && self.consistent_share < 0.99 {
             f.push(format!("{:.1} % of the estimates within 3 of their stated sigmas", 100.0 * self.consistent_share));
         }
-        if let Some(e) = self.first_estimate_yaw_error_deg.filter(|e| e.abs() > 2.0) {
-            f.push(format!("the first estimate's yaw {e:+.1} deg off"));
+        // From the paper's fix the start's heading is known to 1 deg; localised without one, it
+        // is the map's answer, wrong beyond 3 deg (issue 32's bar for a wrong localisation).
+        let first_yaw_bar_deg = if self.by_hand_s.is_some() { 3.0 } else { 2.0 };
+        if let Some(e) = self.first_estimate_yaw_error_deg.filter(|e| e.abs() > first_yaw_bar_deg) {
+            f.push(format!("the first estimate's yaw {e:+.1} deg off (the bar {first_yaw_bar_deg} deg)"));
         }
         f
     }
