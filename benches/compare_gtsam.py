@@ -4,6 +4,10 @@ objective. Runs `cargo bench --bench backend` and GTSAM's batch Levenberg-Marqua
 (batch update) on each file, and prints final errors and time ratios.
 
     pip install gtsam==4.3.0 && python3 benches/compare_gtsam.py [FILES...]
+
+With `--incremental` (default files city10000.g2o and w10000.graph): `cargo bench --bench
+incremental` and GTSAM's iSAM2 in the same run, both one update per pose in key order with each
+edge added with its later pose, and the step's mean, p99 and worst beside each other.
 """
 import os
 import subprocess
@@ -55,6 +59,63 @@ def gtsam_isam2(path):
     return graph.error(result), (time.perf_counter() - t) * 1e3
 
 
+def gtsam_isam2_incremental(path):
+    """iSAM2 as a robot runs it: one update per pose, each edge with its later pose, the new
+    pose's guess its predecessor's estimate composed with the edge between them (GTSAM's
+    default parameters: relinearise threshold 0.1, every 10th update)."""
+    graph, initial = load(path)
+    by_step = [[] for _ in range(initial.size())]
+    for i in range(graph.size()):
+        f = graph.at(i)
+        by_step[max(f.keys())].append(f)
+    isam = gtsam.ISAM2(gtsam.ISAM2Params())
+    steps = []
+    start = time.perf_counter()
+    for k, factors in enumerate(by_step):
+        new = gtsam.NonlinearFactorGraph()
+        guess, best = initial.atPose2(k), -1
+        for f in factors:
+            new.add(f)
+            keys = f.keys()
+            if len(keys) == 2 and max(keys) == k and min(keys) > best:
+                j = min(keys)
+                z = f.measured()
+                before = isam.calculateEstimatePose2(j)
+                guess = before.compose(z) if keys[1] == k else before.compose(z.inverse())
+                best = j
+        values = gtsam.Values()
+        values.insert(k, guess)
+        t = time.perf_counter()
+        isam.update(new, values)
+        steps.append((time.perf_counter() - t) * 1e3)
+    total = time.perf_counter() - start
+    final = graph.error(isam.calculateEstimate())
+    steps.sort()
+    p99 = steps[round((len(steps) - 1) * 0.99)]
+    return sum(steps) / len(steps), p99, steps[-1], total, final
+
+
+def incremental(names):
+    files = [n if os.path.exists(n) else os.path.join(DATA, n) for n in names or ["city10000.g2o", "w10000.graph"]]
+    out = subprocess.run(["cargo", "bench", "--quiet", "--bench", "incremental", "--"] + files, cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    print(out.splitlines()[0])
+    mine = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 11 and parts[0] != "file":
+            mine[parts[0]] = [float(x) for x in parts[3:]]
+    print(f"{'file':<16} {'who':<8} {'mean ms':>8} {'p99 ms':>8} {'max ms':>8} {'total s':>8} {'final':>12} {'finished':>12} {'optimum':>12}")
+    for f in files:
+        name = os.path.basename(f)
+        graph, initial = load(f)
+        optimum = graph.error(gtsam.LevenbergMarquardtOptimizer(graph, initial, gtsam.LevenbergMarquardtParams()).optimize())
+        mean, p99, worst, total, final = gtsam_isam2_incremental(f)
+        m = mine[name]
+        print(f"{name:<16} {'oislam':<8} {m[0]:>8.3f} {m[1]:>8.2f} {m[2]:>8.1f} {m[3]:>8.2f} {m[5]:>12.4f} {m[6]:>12.4f} {m[7]:>12.4f}")
+        print(f"{name:<16} {'iSAM2':<8} {mean:>8.3f} {p99:>8.2f} {worst:>8.1f} {total:>8.2f} {final:>12.4f} {'-':>12} {optimum:>12.4f}")
+        print(f"{name:<16} mean step iSAM2 / oislam {mean / m[0]:.2f}; oislam's CPU over both threads {m[4]:.2f} s")
+
+
 def ours(files):
     out = subprocess.run(["cargo", "bench", "--quiet", "--bench", "backend", "--"] + files, cwd=ROOT, capture_output=True, text=True, check=True).stdout
     rows = {}
@@ -66,6 +127,8 @@ def ours(files):
 
 
 def main():
+    if "--incremental" in sys.argv:
+        return incremental([a for a in sys.argv[1:] if a != "--incremental"])
     names = sys.argv[1:] or DEFAULT
     files = [n if os.path.exists(n) else os.path.join(DATA, n) for n in names]
     mine = ours(files)

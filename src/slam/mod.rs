@@ -14,5 +14,6 @@ pub mod pcm;
 pub mod pose_graph;
 pub mod projection;
 pub mod report;
+pub mod smoother;
 
 pub use pose_graph::{BetweenFactor, Factor, Key, LmParams, NoiseModel, PoseGraph, PriorFactor, RobustKernel, Values};

@@ -251,7 +251,36 @@ struct ScalarRow {
     len: usize,
 }
 
+/// The variables a factor touches: up to two poses and up to two biases.
+pub type Variables = ([Option<Key>; 2], [Option<BiasKey>; 2]);
+
 impl Factor {
+    /// The poses and biases it touches.
+    pub fn variables(&self) -> Variables {
+        match *self {
+            Factor::GyroYaw(y) => ([Some(y.key1), Some(y.key2)], [Some(y.bias), None]),
+            Factor::Prior(p) => ([Some(p.key), None], [None, None]),
+            Factor::Between(b) => ([Some(b.key1), Some(b.key2)], [None, None]),
+            Factor::Heading(h) => ([Some(h.key), None], [Some(h.bias), None]),
+            Factor::BiasBetween(b) => ([None, None], [Some(b.bias1), Some(b.bias2)]),
+            Factor::BiasPrior(p) => ([None, None], [Some(p.bias), None]),
+        }
+    }
+
+    /// The same factor on other keys: `pose` and `bias` map each old key to its new one.
+    pub fn rekeyed(&self, pose: impl Fn(Key) -> Key, bias: impl Fn(BiasKey) -> BiasKey) -> Factor {
+        let mut f = *self;
+        match &mut f {
+            Factor::GyroYaw(y) => (y.key1, y.key2, y.bias) = (pose(y.key1), pose(y.key2), bias(y.bias)),
+            Factor::Prior(p) => p.key = pose(p.key),
+            Factor::Between(b) => (b.key1, b.key2) = (pose(b.key1), pose(b.key2)),
+            Factor::Heading(h) => (h.key, h.bias) = (pose(h.key), bias(h.bias)),
+            Factor::BiasBetween(b) => (b.bias1, b.bias2) = (bias(b.bias1), bias(b.bias2)),
+            Factor::BiasPrior(p) => p.bias = bias(p.bias),
+        }
+        f
+    }
+
     /// The scalar factors' rows; `n_poses` places the biases after the poses. Heading's yaw
     /// Jacobian is 1 under the right perturbation, as the bias's is.
     fn scalar_row(&self, values: &Values, n_poses: usize) -> Option<ScalarRow> {
@@ -404,14 +433,7 @@ impl PoseGraph {
     fn check(&self, values: &Values) -> Result<(), GraphError> {
         let (n, m) = (values.len(), values.biases.len());
         for f in &self.factors {
-            let (poses, biases): ([Option<Key>; 2], [Option<BiasKey>; 2]) = match *f {
-                Factor::GyroYaw(y) => ([Some(y.key1), Some(y.key2)], [Some(y.bias), None]),
-                Factor::Prior(p) => ([Some(p.key), None], [None, None]),
-                Factor::Between(b) => ([Some(b.key1), Some(b.key2)], [None, None]),
-                Factor::Heading(h) => ([Some(h.key), None], [Some(h.bias), None]),
-                Factor::BiasBetween(b) => ([None, None], [Some(b.bias1), Some(b.bias2)]),
-                Factor::BiasPrior(p) => ([None, None], [Some(p.bias), None]),
-            };
+            let (poses, biases) = f.variables();
             if let Some(k) = poses.into_iter().flatten().find(|&k| k >= n) {
                 return Err(GraphError::MissingPose(k, n));
             }
