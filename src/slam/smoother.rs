@@ -111,19 +111,24 @@ impl FixedLagSmoother {
     /// One step: the new poses and biases (initial guesses, keys continuing the existing ones)
     /// and the new factors, which may touch any variable.
     pub fn update(&mut self, poses: &[Pose2], biases: &[f64], factors: &[Factor]) -> Result<StepReport, GraphError> {
+        // Checked before anything is added, so that a refused step leaves the smoother as it was.
+        let (n, m) = (self.values.len() + poses.len(), self.values.biases.len() + biases.len());
+        for f in factors {
+            let (p, b) = f.variables();
+            if let Some(&k) = p.iter().flatten().find(|&&k| k >= n) {
+                return Err(GraphError::MissingPose(k, n));
+            }
+            if let Some(&k) = b.iter().flatten().find(|&&k| k >= m) {
+                return Err(GraphError::MissingBias(k, m));
+            }
+        }
         self.steps.push((self.values.len(), self.values.biases.len()));
         self.values.poses.extend_from_slice(poses);
         self.values.biases.extend_from_slice(biases);
-        self.pose_factors.resize(self.values.len(), Vec::new());
-        self.bias_factors.resize(self.values.biases.len(), Vec::new());
+        self.pose_factors.resize(n, Vec::new());
+        self.bias_factors.resize(m, Vec::new());
         for f in factors {
             let (p, b) = f.variables();
-            if let Some(k) = p.iter().flatten().find(|&&k| k >= self.values.len()) {
-                return Err(GraphError::MissingPose(*k, self.values.len()));
-            }
-            if let Some(k) = b.iter().flatten().find(|&&k| k >= self.values.biases.len()) {
-                return Err(GraphError::MissingBias(*k, self.values.biases.len()));
-            }
             let id = self.factors.len();
             self.factors.push(*f);
             for k in p.into_iter().flatten() {
@@ -386,5 +391,6 @@ mod tests {
         let mut s = FixedLagSmoother::new(SmootherConfig::default(), LmParams::default());
         let f = laps()[1].1[0];
         assert_eq!(s.update(&[Pose2::IDENTITY], &[], &[f]), Err(GraphError::MissingPose(1, 1)));
+        assert!(s.values().is_empty() && s.factors().is_empty(), "a refused step added nothing");
     }
 }
