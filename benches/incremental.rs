@@ -6,7 +6,8 @@
 //! worst, the total wall and CPU time (both threads), the error at the last step and after the
 //! last batch solve is taken, and the batch optimum (Levenberg-Marquardt from the file's
 //! guess), one line per file, in a form that `benches/compare_gtsam.py --incremental` reads.
-//! `--window N` and `--batch-every M` set the smoother's steps, `--batch-iterations K` the
+//! `--window N` and `--batch-every M` set the smoother's steps, `--reach R` the neighbours freed
+//! around a loop closure's far end (`--hold`: none, the far end held), `--batch-iterations K` the
 //! batch solve's iterations at most.
 
 use oislam::geometry::Pose2;
@@ -36,7 +37,11 @@ fn main() {
         .enumerate()
         .filter(|(i, a)| {
             !a.starts_with("--")
-                && (*i == 0 || !matches!(all[i - 1].as_str(), "--window" | "--batch-every" | "--batch-iterations"))
+                && (*i == 0
+                    || !matches!(
+                        all[i - 1].as_str(),
+                        "--window" | "--batch-every" | "--batch-iterations" | "--reach" | "--reach-budget"
+                    ))
         })
         .map(|(_, a)| a.clone())
         .collect();
@@ -50,9 +55,19 @@ fn main() {
     let config = SmootherConfig {
         window: option("--window").unwrap_or(defaults.window),
         batch_every: option("--batch-every").unwrap_or(defaults.batch_every),
+        reach: match all.iter().any(|a| a == "--hold") {
+            true => None,
+            false => option("--reach").or(defaults.reach),
+        },
+        reach_budget: option("--reach-budget").unwrap_or(defaults.reach_budget),
         ..defaults
     };
-    println!("smoother: window {} steps, batch every {} steps", config.window, config.batch_every);
+    println!(
+        "smoother: window {} steps, batch every {} steps, far ends {}",
+        config.window,
+        config.batch_every,
+        config.reach.map_or("held".into(), |r| format!("freed with {r} neighbours each side"))
+    );
     println!(
         "{:<16} {:>6} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>12} {:>12} {:>12}",
         "file", "poses", "edges", "mean_ms", "p99_ms", "max_ms", "total_s", "cpu_s", "last_step", "finished", "batch"

@@ -33,11 +33,17 @@ pub struct SmootherConfig {
     pub batch_every: usize,
     /// Levenberg-Marquardt iterations of the window at most.
     pub window_iterations: usize,
+    /// The older poses that the window's factors touch (a loop closure's far end) are
+    /// optimised with the window, with their neighbours within this many keys, so that a loop
+    /// closure bends the old track where it lands and not only the new one. None: held.
+    pub reach: Option<usize>,
+    /// Older poses freed a step at most.
+    pub reach_budget: usize,
 }
 
 impl Default for SmootherConfig {
     fn default() -> Self {
-        Self { window: 30, batch_every: 200, window_iterations: 3 }
+        Self { window: 30, batch_every: 200, window_iterations: 3, reach: Some(3), reach_budget: 1000 }
     }
 }
 
@@ -196,53 +202,82 @@ impl FixedLagSmoother {
         Ok(report)
     }
 
-    /// Optimises the variables of the last `window` steps.
+    /// Optimises the variables of the last `window` steps, and the older poses within `reach`
+    /// keys of one that the window's factors touch (at most `reach_budget`); the other variables
+    /// their factors touch are held.
     fn optimise_window(&mut self, window: usize, report: &mut StepReport) -> Result<(), GraphError> {
         let first_step = self.steps.len().saturating_sub(window);
         let (pose0, bias0) = self.steps[first_step];
         let (n, m) = (self.values.len(), self.values.biases.len());
-        // The window's factors, in the order they were added.
-        let mut ids: Vec<usize> =
-            self.pose_factors[pose0..n].iter().chain(&self.bias_factors[bias0..m]).flatten().copied().collect();
-        ids.sort_unstable();
-        ids.dedup();
-        // Keys of the window's problem: the window's variables first, then the held ones.
+        let touched = |ids: &mut dyn Iterator<Item = usize>| {
+            let mut ids: Vec<usize> = ids.collect();
+            ids.sort_unstable();
+            ids.dedup();
+            ids
+        };
+        // The free poses: the window's, then the older ones its factors reach, with their
+        // neighbours, in key order.
+        let window_ids =
+            touched(&mut self.pose_factors[pose0..n].iter().chain(&self.bias_factors[bias0..m]).flatten().copied());
+        // The far ends of the window's factors, the newest first, until `reach_budget` older
+        // poses are free: a graph that closes many loops a step would otherwise free most of it.
+        let mut reached: Vec<usize> = Vec::new();
+        if let Some(reach) = self.config.reach {
+            let mut seen = std::collections::HashSet::new();
+            'far: for &id in window_ids.iter().rev() {
+                for k in self.factors[id].variables().0.into_iter().flatten().filter(|&k| k < pose0) {
+                    for j in k.saturating_sub(reach)..(k + reach + 1).min(pose0) {
+                        if seen.len() >= self.config.reach_budget {
+                            break 'far;
+                        }
+                        if seen.insert(j) {
+                            reached.push(j);
+                        }
+                    }
+                }
+            }
+        }
+        reached.sort_unstable();
+        reached.dedup();
+        let free_poses: Vec<usize> = (pose0..n).chain(reached.iter().copied()).collect();
+        let ids = if reached.is_empty() {
+            window_ids
+        } else {
+            touched(
+                &mut window_ids
+                    .iter()
+                    .copied()
+                    .chain(reached.iter().flat_map(|&k| self.pose_factors[k].iter().copied())),
+            )
+        };
+        // Keys of the problem: the free variables first, then the held ones.
+        let mut pose_map: HashMap<usize, usize> = free_poses.iter().enumerate().map(|(i, &k)| (k, i)).collect();
+        let mut bias_map: HashMap<usize, usize> = (bias0..m).map(|k| (k, k - bias0)).collect();
         let (mut held_poses, mut held_biases) = (Vec::new(), Vec::new());
-        let (mut pose_map, mut bias_map) = (HashMap::new(), HashMap::new());
         for &id in &ids {
             let (p, b) = self.factors[id].variables();
-            for k in p.into_iter().flatten().filter(|&k| k < pose0) {
+            for k in p.into_iter().flatten() {
                 pose_map.entry(k).or_insert_with(|| {
                     held_poses.push(k);
-                    n - pose0 + held_poses.len() - 1
+                    free_poses.len() + held_poses.len() - 1
                 });
             }
-            for k in b.into_iter().flatten().filter(|&k| k < bias0) {
+            for k in b.into_iter().flatten() {
                 bias_map.entry(k).or_insert_with(|| {
                     held_biases.push(k);
                     m - bias0 + held_biases.len() - 1
                 });
             }
         }
-        let pose = |k: usize| if k >= pose0 { k - pose0 } else { pose_map[&k] };
-        let bias = |k: usize| if k >= bias0 { k - bias0 } else { bias_map[&k] };
         let mut graph = PoseGraph::new();
-        graph.factors = ids.iter().map(|&id| self.factors[id].rekeyed(pose, bias)).collect();
+        graph.factors = ids.iter().map(|&id| self.factors[id].rekeyed(|k| pose_map[&k], |k| bias_map[&k])).collect();
         let values = Values {
-            poses: self.values.poses[pose0..n]
-                .iter()
-                .chain(held_poses.iter().map(|&k| &self.values.poses[k]))
-                .copied()
-                .collect(),
-            biases: self.values.biases[bias0..m]
-                .iter()
-                .chain(held_biases.iter().map(|&k| &self.values.biases[k]))
-                .copied()
-                .collect(),
+            poses: free_poses.iter().chain(&held_poses).map(|&k| self.values.poses[k]).collect(),
+            biases: (bias0..m).chain(held_biases.iter().copied()).map(|k| self.values.biases[k]).collect(),
         };
         let held = NoiseModel::from_sigmas(HELD_SIGMA, HELD_SIGMA, HELD_SIGMA);
         for (i, &k) in held_poses.iter().enumerate() {
-            let key = n - pose0 + i;
+            let key = free_poses.len() + i;
             graph.add(Factor::Prior(PriorFactor {
                 key,
                 prior: self.values.at(k),
@@ -255,7 +290,7 @@ impl FixedLagSmoother {
             graph.add(Factor::BiasPrior(BiasPriorFactor { bias, mean: self.values.bias(k), sigma: HELD_SIGMA }));
         }
         *report = StepReport {
-            window_poses: n - pose0,
+            window_poses: free_poses.len(),
             window_biases: m - bias0,
             held: held_poses.len() + held_biases.len(),
             factors: graph.factors.len(),
@@ -266,7 +301,9 @@ impl FixedLagSmoother {
         }
         let params = LmParams { max_iterations: self.config.window_iterations, ..self.batch_params };
         let (solved, _) = graph.optimize(&values, &params)?;
-        self.values.poses[pose0..n].copy_from_slice(&solved.poses[..n - pose0]);
+        for (i, &k) in free_poses.iter().enumerate() {
+            self.values.poses[k] = solved.poses[i];
+        }
         self.values.biases[bias0..m].copy_from_slice(&solved.biases[..m - bias0]);
         Ok(())
     }
@@ -338,14 +375,14 @@ mod tests {
 
     #[test]
     fn a_window_over_every_step_is_the_batch_solve() {
-        let s = run(SmootherConfig { window: 1000, batch_every: 1000, window_iterations: 100 });
+        let s = run(SmootherConfig { window: 1000, batch_every: 1000, window_iterations: 100, ..Default::default() });
         let (e, best) = (error(&s), optimum(&s));
         assert!((e - best).abs() <= 1e-6 * best, "{e} against {best}");
     }
 
     #[test]
     fn the_same_steps_give_the_same_estimate_whatever_the_batch_thread_took() {
-        let config = SmootherConfig { window: 5, batch_every: 7, window_iterations: 3 };
+        let config = SmootherConfig { window: 5, batch_every: 7, ..Default::default() };
         let (mut a, mut b) = (run(config), run(config));
         a.finish().unwrap();
         b.finish().unwrap();
@@ -354,7 +391,7 @@ mod tests {
 
     #[test]
     fn a_step_moves_only_the_window() {
-        let config = SmootherConfig { window: 5, batch_every: usize::MAX, window_iterations: 3 };
+        let config = SmootherConfig { window: 5, batch_every: usize::MAX, reach: None, ..Default::default() };
         let mut s = FixedLagSmoother::new(config, LmParams::default());
         let steps = laps();
         for (guess, factors) in &steps[..40] {
@@ -370,8 +407,26 @@ mod tests {
     }
 
     #[test]
+    fn a_loop_closure_frees_its_far_end_and_the_neighbours_within_reach() {
+        let config = SmootherConfig { window: 5, batch_every: usize::MAX, reach: Some(1), ..Default::default() };
+        let mut s = FixedLagSmoother::new(config, LmParams::default());
+        let steps = laps();
+        for (guess, factors) in &steps[..40] {
+            s.update(&[*guess], &[], factors).unwrap();
+        }
+        let before = s.values().clone();
+        let r = s.update(&[steps[40].0], &[], &steps[40].1).unwrap();
+        // The window (36-40), and with one neighbour each side the far ends of its loop
+        // closures (16-20: 15-21) and of its first odometry factor (35: 34-35).
+        assert_eq!(r.window_poses, 5 + 7 + 2);
+        assert_ne!(s.values().poses[20], before.poses[20]);
+        assert_eq!(&s.values().poses[..15], &before.poses[..15]);
+        assert_eq!(&s.values().poses[22..34], &before.poses[22..34]);
+    }
+
+    #[test]
     fn the_batch_solves_bring_the_estimate_to_the_optimum() {
-        let mut s = run(SmootherConfig { window: 5, batch_every: 10, window_iterations: 3 });
+        let mut s = run(SmootherConfig { window: 5, batch_every: 10, ..Default::default() });
         let live = error(&s);
         s.finish().unwrap();
         let (finished, best) = (error(&s), optimum(&s));
