@@ -59,11 +59,10 @@ def gtsam_isam2(path):
     return graph.error(result), (time.perf_counter() - t) * 1e3
 
 
-def gtsam_isam2_incremental(path):
+def gtsam_isam2_incremental(graph, initial):
     """iSAM2 as a robot runs it: one update per pose, each edge with its later pose, the new
     pose's guess its predecessor's estimate composed with the edge between them (GTSAM's
     default parameters: relinearise threshold 0.1, every 10th update)."""
-    graph, initial = load(path)
     by_step = [[] for _ in range(initial.size())]
     for i in range(graph.size()):
         f = graph.at(i)
@@ -109,7 +108,7 @@ def incremental(names):
         name = os.path.basename(f)
         graph, initial = load(f)
         optimum = graph.error(gtsam.LevenbergMarquardtOptimizer(graph, initial, gtsam.LevenbergMarquardtParams()).optimize())
-        mean, p99, worst, total, final = gtsam_isam2_incremental(f)
+        mean, p99, worst, total, final = gtsam_isam2_incremental(graph, initial)
         m = mine[name]
         print(f"{name:<16} {'oislam':<8} {m[0]:>8.3f} {m[1]:>8.2f} {m[2]:>8.1f} {m[3]:>8.2f} {m[5]:>12.4f} {m[6]:>12.4f} {m[7]:>12.4f}")
         print(f"{name:<16} {'iSAM2':<8} {mean:>8.3f} {p99:>8.2f} {worst:>8.1f} {total:>8.2f} {final:>12.4f} {'-':>12} {optimum:>12.4f}")

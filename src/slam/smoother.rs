@@ -3,15 +3,16 @@
 //!
 //! Why this shape: the batch solve costs what the whole graph costs (0.85 s at 10,000 poses),
 //! but what a new keyframe changes at once is near it. So each step optimises only the
-//! variables of the last `window` steps, under every factor that touches one of them; the
-//! older variables those factors also touch are held where they are (a prior of
+//! variables of the last `window` steps, and the older poses their factors reach (a loop
+//! closure's far end) with their neighbours within `reach` keys, under every factor that
+//! touches one of them; the variables beyond are held where they are (a prior of
 //! [`HELD_SIGMA`]). Every `batch_every` steps the whole graph is handed to a background
 //! thread, warm started from the current estimate. `batch_every` steps later its answer is
 //! taken, waited for if it is not done: the step that takes it never depends on the thread's
 //! speed, so the same input gives the same output, bit for bit. The poses added since are
 //! carried along with the last pose the batch solved, and the window is optimised again on top.
-//! A loop closure that reaches far back therefore moves the old poses it touches one batch
-//! later, and until then bends only the window.
+//! A loop closure therefore bends the old track where it lands at once, and the rest of the
+//! loop one batch later.
 
 use super::pose_graph::{
     BiasPriorFactor, Factor, GraphError, LmParams, NoiseModel, OptimizeReport, PoseGraph, PriorFactor, RobustKernel,
@@ -19,7 +20,7 @@ use super::pose_graph::{
 };
 use crate::geometry::Pose2;
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
+use std::collections::{BTreeSet, HashMap};
 use std::thread::JoinHandle;
 
 /// How the smoother splits the work.
@@ -221,24 +222,22 @@ impl FixedLagSmoother {
             touched(&mut self.pose_factors[pose0..n].iter().chain(&self.bias_factors[bias0..m]).flatten().copied());
         // The far ends of the window's factors, the newest first, until `reach_budget` older
         // poses are free: a graph that closes many loops a step would otherwise free most of it.
-        let mut reached: Vec<usize> = Vec::new();
+        let mut reached = BTreeSet::new();
         if let Some(reach) = self.config.reach {
-            let mut seen = std::collections::HashSet::new();
-            'far: for &id in window_ids.iter().rev() {
-                for k in self.factors[id].variables().0.into_iter().flatten().filter(|&k| k < pose0) {
-                    for j in k.saturating_sub(reach)..(k + reach + 1).min(pose0) {
-                        if seen.len() >= self.config.reach_budget {
-                            break 'far;
-                        }
-                        if seen.insert(j) {
-                            reached.push(j);
-                        }
+            let far_ends = window_ids
+                .iter()
+                .rev()
+                .flat_map(|&id| self.factors[id].variables().0.into_iter().flatten())
+                .filter(|&k| k < pose0);
+            'far: for k in far_ends {
+                for j in k.saturating_sub(reach)..(k + reach + 1).min(pose0) {
+                    if reached.len() >= self.config.reach_budget {
+                        break 'far;
                     }
+                    reached.insert(j);
                 }
             }
         }
-        reached.sort_unstable();
-        reached.dedup();
         let free_poses: Vec<usize> = (pose0..n).chain(reached.iter().copied()).collect();
         let ids = if reached.is_empty() {
             window_ids
@@ -360,17 +359,33 @@ mod tests {
         s
     }
 
-    fn error(s: &FixedLagSmoother) -> f64 {
+    /// The whole graph the smoother holds, and the steps' guesses (dead reckoning).
+    fn graph(s: &FixedLagSmoother) -> (PoseGraph, Values) {
         let mut g = PoseGraph::new();
         g.factors = s.factors().to_vec();
-        g.error(s.values())
+        (g, Values { poses: laps().into_iter().map(|(p, _)| p).collect(), biases: Vec::new() })
+    }
+
+    fn error(s: &FixedLagSmoother) -> f64 {
+        graph(s).0.error(s.values())
     }
 
     fn optimum(s: &FixedLagSmoother) -> f64 {
-        let mut g = PoseGraph::new();
-        g.factors = s.factors().to_vec();
-        let guesses = Values { poses: laps().into_iter().map(|(p, _)| p).collect(), biases: Vec::new() };
+        let (mut g, guesses) = graph(s);
         g.optimize(&guesses, &LmParams::default()).unwrap().1.final_error
+    }
+
+    /// Forty steps, then the 41st (with a loop closure to pose 20): the estimate before it, and
+    /// what the step did.
+    fn the_41st_step(config: SmootherConfig) -> (FixedLagSmoother, Values, StepReport) {
+        let mut s = FixedLagSmoother::new(config, LmParams::default());
+        let steps = laps();
+        for (guess, factors) in &steps[..40] {
+            s.update(&[*guess], &[], factors).unwrap();
+        }
+        let before = s.values().clone();
+        let r = s.update(&[steps[40].0], &[], &steps[40].1).unwrap();
+        (s, before, r)
     }
 
     #[test]
@@ -391,16 +406,10 @@ mod tests {
 
     #[test]
     fn a_step_moves_only_the_window() {
-        let config = SmootherConfig { window: 5, batch_every: usize::MAX, reach: None, ..Default::default() };
-        let mut s = FixedLagSmoother::new(config, LmParams::default());
-        let steps = laps();
-        for (guess, factors) in &steps[..40] {
-            s.update(&[*guess], &[], factors).unwrap();
-        }
-        let before = s.values().clone();
         // A loop closure to pose 20 moves the window's poses (36-40), not the ones it holds (35,
         // and 16-20 that the window's loop closures reach) nor the rest.
-        let r = s.update(&[steps[40].0], &[], &steps[40].1).unwrap();
+        let config = SmootherConfig { window: 5, batch_every: usize::MAX, reach: None, ..Default::default() };
+        let (s, before, r) = the_41st_step(config);
         assert_eq!((r.window_poses, r.held), (5, 6));
         assert_eq!(&s.values().poses[..36], &before.poses[..36]);
         assert_ne!(s.values().poses[39], before.poses[39]);
@@ -409,13 +418,7 @@ mod tests {
     #[test]
     fn a_loop_closure_frees_its_far_end_and_the_neighbours_within_reach() {
         let config = SmootherConfig { window: 5, batch_every: usize::MAX, reach: Some(1), ..Default::default() };
-        let mut s = FixedLagSmoother::new(config, LmParams::default());
-        let steps = laps();
-        for (guess, factors) in &steps[..40] {
-            s.update(&[*guess], &[], factors).unwrap();
-        }
-        let before = s.values().clone();
-        let r = s.update(&[steps[40].0], &[], &steps[40].1).unwrap();
+        let (s, before, r) = the_41st_step(config);
         // The window (36-40), and with one neighbour each side the far ends of its loop
         // closures (16-20: 15-21) and of its first odometry factor (35: 34-35).
         assert_eq!(r.window_poses, 5 + 7 + 2);
@@ -430,10 +433,8 @@ mod tests {
         let live = error(&s);
         s.finish().unwrap();
         let (finished, best) = (error(&s), optimum(&s));
-        let mut g = PoseGraph::new();
-        g.factors = s.factors().to_vec();
-        let dead_reckoning =
-            g.error(&Values { poses: laps().into_iter().map(|(p, _)| p).collect(), biases: Vec::new() });
+        let (g, guesses) = graph(&s);
+        let dead_reckoning = g.error(&guesses);
         eprintln!("dead reckoning {dead_reckoning}, live {live}, finished {finished}, optimum {best}");
         assert!(finished <= live + 1e-9, "{finished} after the last batch, {live} before");
         // The last batch lacks the last steps' loop closures on the older poses: within a few
